@@ -1,0 +1,163 @@
+"""Closed-loop simulation shared by the Python backends; harness/main.cpp mirrors it in C++.
+
+Plant: the continuous model with its own parameters and a constant disturbance, integrated by
+RK4 with `substeps` steps per sample, input held (zero-order hold). Sample k is at t = k * dt.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .dsl import Problem, Scenario
+from .errors import UsageError
+from .solvers.vec import unwrap_stages
+from .symbolic import OcpFunctions
+
+
+@dataclass
+class RunSettings:
+    """Everything that defines one closed-loop run besides the controller."""
+
+    scenario: str
+    duration: float
+    x0: np.ndarray
+    plant_parameters: np.ndarray
+    disturbance: np.ndarray
+    substeps: int = 10
+
+    @classmethod
+    def from_scenario(cls, problem: Problem, scenario: Scenario, duration=None, x0=None,
+                      substeps: int = 10, plant_overrides: dict | None = None,
+                      disturbance: dict | None = None) -> "RunSettings":
+        duration = scenario.duration if duration is None else float(duration)
+        if not (math.isfinite(duration) and duration >= problem.sample_time):
+            raise UsageError(f"duration {duration}: must be at least one sample "
+                             f"({problem.sample_time} s)")
+        x0 = scenario.x0 if x0 is None else x0
+        if isinstance(x0, str):
+            if x0 != "reference":
+                raise UsageError(f"x0 {x0!r}: give {problem.nx} numbers or 'reference'")
+            x0 = reference_state(problem, scenario, 0.0)
+        x0 = np.array(x0, dtype=float)
+        if x0.shape != (problem.nx,) or not np.all(np.isfinite(x0)):
+            raise UsageError(f"x0: expected {problem.nx} finite numbers "
+                             f"({', '.join(problem.state_names)}), got {list(x0)}")
+        names = [p.name for p in problem.parameter_specs]
+        params = problem.default_parameters()
+        for key, value in {**scenario.plant_parameters, **(plant_overrides or {})}.items():
+            if key not in names:
+                raise UsageError(f"plant parameter {key!r}: not a parameter of the problem "
+                                 f"({', '.join(names)})")
+            params[names.index(key)] = float(value)
+        dist = np.zeros(problem.ndist)
+        for key, value in {**scenario.disturbance, **(disturbance or {})}.items():
+            if key not in problem.disturbance_names:
+                raise UsageError(f"disturbance {key!r}: not declared by the problem "
+                                 f"({', '.join(problem.disturbance_names) or 'none'})")
+            dist[problem.disturbance_names.index(key)] = float(value)
+        return cls(scenario.name, duration, x0, params, dist, substeps)
+
+    def steps(self, dt: float) -> int:
+        return int(round(self.duration / dt))
+
+
+def reference_state(problem: Problem, scenario: Scenario, t: float) -> np.ndarray:
+    """x_d(t): the reference when the reference signals are the state targets (one per state,
+    in order), which is how tracking problems start 'on the reference'."""
+    if problem.nref < problem.nx:
+        raise UsageError(f"x0 'reference' needs one reference signal per state; problem "
+                         f"{problem.name!r} has {problem.nref} for {problem.nx} states")
+    tt = ca.SX.sym("t")
+    p = ca.Function("p", [tt], [problem.scenario_reference_exprs(scenario, tt)])
+    return np.array(p(t)).ravel()[:problem.nx]
+
+
+@dataclass
+class Trajectory:
+    """One closed-loop run: sample k holds t_k, x_k, the input applied on [t_k, t_k+1)."""
+
+    t: np.ndarray
+    x: np.ndarray          # (K+1, nx)
+    u: np.ndarray          # (K+1, nu)
+    ref: np.ndarray        # (K+1, nref), angles unwrapped along time
+    status: np.ndarray     # (K+1,) bit mask
+    residual: np.ndarray   # (K+1,) ||G|| of the returned solution
+    meta: dict = field(default_factory=dict)
+
+
+class ReferenceSignal:
+    """The scenario reference at given times, angles unwrapped along successive calls (the
+    runtime-reference supplier of the closed loop; the harness does the same in C++)."""
+
+    def __init__(self, problem: Problem, scenario: Scenario, ocp: OcpFunctions):
+        self.fun = ocp.reference(scenario, f"{problem.name}_scenario_reference")
+        self.nref = problem.nref
+        self.angles = [k for k, r in enumerate(problem.reference_specs) if r.angle]
+        self.anchor = None
+
+    def __call__(self, times) -> tuple[np.ndarray, np.ndarray]:
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        p, pd = self.fun.map(times.size)(times.reshape(1, -1))
+        P, Pdot = np.array(p).T.ravel(), np.array(pd).T.ravel()
+        if self.anchor is None:
+            self.anchor = P[:self.nref].copy()
+        unwrap_stages(P, self.nref, self.angles, self.anchor)
+        return P, Pdot
+
+
+class Plant:
+    def __init__(self, ocp: OcpFunctions, settings: RunSettings, dt: float):
+        self.f = ocp.plant
+        self.params = settings.plant_parameters
+        self.dist = settings.disturbance
+        self.h = dt / settings.substeps
+        self.substeps = settings.substeps
+
+    def _f(self, x, u):
+        return np.array(self.f(x, u, self.params, self.dist)).ravel()
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        h = self.h
+        for _ in range(self.substeps):
+            k1 = self._f(x, u)
+            k2 = self._f(x + (0.5 * h) * k1, u)
+            k3 = self._f(x + (0.5 * h) * k2, u)
+            k4 = self._f(x + h * k3, u)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+
+def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFunctions | None = None,
+             progress=None) -> Trajectory:
+    """Run `controller` (init(t, x) / update(t, x) -> (u, status)) against the plant."""
+    ocp = ocp or OcpFunctions(problem)
+    scenario = problem.scenario(settings.scenario)
+    dt = problem.sample_time
+    steps = settings.steps(dt)
+    plant = Plant(ocp, settings, dt)
+    record_ref = ReferenceSignal(problem, scenario, ocp)
+    supply = ReferenceSignal(problem, scenario, ocp) if problem.reference_mode == "runtime" else None
+    K = steps + 1
+    T = np.arange(K) * dt
+    X = np.zeros((K, problem.nx))
+    Uo = np.zeros((K, problem.nu))
+    REF = np.zeros((K, problem.nref))
+    ST = np.zeros(K, dtype=np.int64)
+    RES = np.zeros(K)
+    x = settings.x0.copy()
+    for k in range(K):
+        t = float(k) * dt
+        if k > 0:
+            x = plant.step(x, u)
+        if supply is not None:
+            controller.set_reference(*supply(controller.stage_times(t)))
+        u, status = controller.init(t, x) if k == 0 else controller.update(t, x)
+        X[k], Uo[k], ST[k], RES[k] = x, u, status, controller.residual_norm
+        REF[k] = record_ref(t)[0]
+        if progress is not None:
+            progress(k + 1, K)
+    return Trajectory(T, X, Uo, REF, ST, RES)

@@ -1,0 +1,146 @@
+"""Emitters: CasADi C code of model functions, Jinja2 rendering of solver templates, and
+writing a generated folder (deterministically: no timestamps, sorted metadata)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+
+from . import __version__
+from .errors import UsageError
+from .paths import template_root
+
+# CasADi's generated functions take (arg, res, iw, w, mem) and many do not use all of them,
+# which -Wextra reports; the casts below mark them used (harmless where they are).
+_CASADI_EVAL = re.compile(
+    r"^((?:static )?int \w+\(const casadi_real\*\* arg, casadi_real\*\* res, "
+    r"casadi_int\* iw, casadi_real\* w, int mem\) ?\{)$", re.M)
+_CASADI_MEM = re.compile(r"^(void \w+_release\(int mem\) \{)$", re.M)
+
+
+def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> dict[str, str]:
+    """C source and header of `functions` by CasADi's code generator, every symbol prefixed.
+
+    The real type is `<prefix>_real` from `<prefix>_config.h`; integers are `int`. Inputs and
+    outputs must be dense: the C reads and writes plain arrays (CasADi packs only nonzeros)."""
+    for fn in functions:
+        for i in range(fn.n_in()):
+            assert fn.sparsity_in(i).is_dense(), f"{fn.name()} input {i} is sparse"
+        for i in range(fn.n_out()):
+            assert fn.sparsity_out(i).is_dense(), f"{fn.name()} output {i} is sparse"
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{basename}.c", {
+            "with_header": True, "with_export": False, "verbose": False,
+            "prefix": f"{prefix}_", "casadi_real": f"{prefix}_real", "casadi_int": "int",
+        })
+        cg.add_include(f"{prefix}_config.h", True)
+        for fn in functions:
+            cg.add(fn)
+        cg.generate(tmp + "/")
+        source = Path(tmp, f"{basename}.c").read_text()
+        header = Path(tmp, f"{basename}.h").read_text()
+    source = _CASADI_EVAL.sub(r"\1\n  (void)arg; (void)res; (void)iw; (void)w; (void)mem;", source)
+    source = _CASADI_MEM.sub(r"\1\n  (void)mem;", source)
+    guard = f"{prefix.upper()}_{basename.upper()}_H"
+    header = (f"#ifndef {guard}\n#define {guard}\n#include \"{prefix}_config.h\"\n"
+              + header + f"#endif /* {guard} */\n")
+    return {f"{basename}.c": source, f"{basename}.h": header}
+
+
+def casadi_work_sizes(functions: list[ca.Function]) -> dict[str, int]:
+    """Work-array sizes shared by all functions (each called with the same arrays)."""
+    return {
+        "arg": max(1, max(f.sz_arg() for f in functions)),
+        "res": max(1, max(f.sz_res() for f in functions)),
+        "iw": max(1, max(f.sz_iw() for f in functions)),
+        "w": max(1, max(f.sz_w() for f in functions)),
+    }
+
+
+def c_real(value: float) -> str:
+    """A double that round-trips (shortest repr), as a C constant of type `real`."""
+    value = float(value)
+    if math.isnan(value):
+        raise ValueError("NaN constant in generated code")
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "(-INFINITY)"
+    text = repr(value)
+    if "e" not in text and "." not in text:
+        text += ".0"
+    return f"R({text})"
+
+
+def c_double(value: float) -> str:
+    """A round-trip double literal (for code that is double only, like the harness)."""
+    value = float(value)
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "(-INFINITY)"
+    text = repr(value)
+    return text + ".0" if "e" not in text and "." not in text and "n" not in text else text
+
+
+def environment(solver: str) -> jinja2.Environment:
+    root = template_root()
+    folder = root / solver
+    if not folder.is_dir():
+        raise UsageError(f"templates for solver {solver!r} not found in {root}")
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader([str(folder), str(root / "common")]),
+        autoescape=False, undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
+        trim_blocks=True, lstrip_blocks=True)
+    env.filters["real"] = c_real
+    env.filters["double"] = c_double
+    return env
+
+
+def render(env: jinja2.Environment, template: str, context: dict) -> str:
+    return env.get_template(template).render(**context)
+
+
+def problem_hash(parts: dict) -> str:
+    """A short hash of everything that defines the generated code."""
+    blob = json.dumps(parts, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def write_folder(out: Path, files: dict[str, str]) -> list[Path]:
+    """Write the files; remove generated files of an earlier run that are no longer produced."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".nmpc_codegen_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"output folder {out}: not writable ({exc.strerror or exc})") from None
+    manifest = out / "metadata.json"
+    if manifest.exists():
+        try:
+            old = json.loads(manifest.read_text()).get("files", [])
+        except (OSError, ValueError):
+            old = []
+        for name in old:
+            if name not in files and (out / name).is_file():
+                (out / name).unlink()
+    written = []
+    for name, text in sorted(files.items()):
+        path = out / name
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+        written.append(path)
+    return written
+
+
+def metadata(solver: str, problem_name: str, digest: str, settings: dict, files: list[str]) -> str:
+    return json.dumps({
+        "generator": "nmpc-codegen", "generator_version": __version__,
+        "casadi_version": ca.__version__, "solver": solver, "problem": problem_name,
+        "problem_hash": digest, "settings": settings, "files": sorted(files + ["metadata.json"]),
+    }, indent=2, sort_keys=True) + "\n"

@@ -1,0 +1,134 @@
+"""Build and run the C closed-loop harness (harness/) against a generated solver folder."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import emit
+from .build import Generated, cmake_build
+from .closed_loop import RunSettings, Trajectory
+from .errors import BuildError
+from .paths import harness_root
+
+# Bit-for-bit agreement with the Python reference needs the same operations: no FMA
+# contraction (GCC contracts by default in GNU mode), no fast-math.
+REPRODUCIBLE_FLAGS = "-O2 -ffp-contract=off"
+
+
+def eigen_prefix() -> str | None:
+    """CMake prefix of the Eigen headers installed by the cmeel-eigen wheel, if any."""
+    spec = importlib.util.find_spec("cmeel")
+    if spec is None or not spec.origin:
+        return None
+    prefix = Path(spec.origin).resolve().parent.parent / "cmeel.prefix"
+    return str(prefix) if (prefix / "share" / "eigen3").is_dir() else None
+
+
+@dataclass
+class Harness:
+    executable: Path
+    generated: Generated
+
+    def info(self) -> dict:
+        out = subprocess.run([str(self.executable), "--info"], capture_output=True, text=True,
+                             check=True).stdout
+        return {k: int(v) for k, v in (line.split() for line in out.splitlines())}
+
+    def _run(self, config: dict, work: Path) -> None:
+        cfg = work / "run.cfg"
+        lines = []
+        for key, value in config.items():
+            if isinstance(value, (list, tuple, np.ndarray)):
+                value = " ".join(emit.c_double(v) for v in np.ravel(value))
+            lines.append(f"{key} {value}")
+        cfg.write_text("\n".join(lines) + "\n")
+        proc = subprocess.run([str(self.executable), str(cfg)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"harness run failed: {proc.stderr.strip() or proc.returncode}")
+
+    def _settings(self, settings: RunSettings, params, weights) -> dict:
+        pr = self.generated.problem
+        cfg = {"dt": emit.c_double(pr.sample_time), "steps": settings.steps(pr.sample_time),
+               "substeps": settings.substeps, "x0": settings.x0,
+               "plant_params": settings.plant_parameters, "disturbance": settings.disturbance}
+        if pr.ndist == 0:
+            cfg["disturbance"] = []
+        if params is not None:
+            cfg["params"] = params
+        if weights is not None:
+            cfg["weights"] = weights
+        return cfg
+
+    def closed_loop(self, settings: RunSettings, work: Path, params=None,
+                    weights=None) -> Trajectory:
+        pr = self.generated.problem
+        out = work / "closed_loop.csv"
+        self._run({"mode": "closed_loop", **self._settings(settings, params, weights),
+                   "output": out}, work)
+        data = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
+        nx, nu, nr = pr.nx, pr.nu, pr.nref
+        return Trajectory(t=data[:, 0], x=data[:, 1:1 + nx], u=data[:, 1 + nx:1 + nx + nu],
+                          ref=data[:, 1 + nx + nu:1 + nx + nu + nr],
+                          status=data[:, -2].astype(np.int64), residual=data[:, -1],
+                          meta={"csv": str(out)})
+
+    def replay(self, settings: RunSettings, trace: np.ndarray, work: Path, params=None,
+               weights=None) -> np.ndarray:
+        """Replay a Python trace (rows t, x, U, Udot); rows k, status, residual, U, Udot."""
+        path = work / "trace.txt"
+        n = self.generated.problem.N * self.generated.problem.nu
+        with open(path, "w") as f:
+            f.write(f"{trace.shape[0]} {n} {self.generated.problem.nx}\n")
+            for row in trace:
+                f.write(" ".join(repr(float(v)) for v in row) + "\n")
+        out = work / "replay.csv"
+        self._run({"mode": "replay", **self._settings(settings, params, weights),
+                   "trace": path, "output": out}, work)
+        return np.loadtxt(out, delimiter=",", ndmin=2)
+
+
+def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODUCIBLE_FLAGS,
+                  c_compiler: str | None = None, cxx_compiler: str | None = None) -> Harness:
+    """Compile harness/ against the generated folder; reused when nothing changed."""
+    pr = generated.problem
+    support = generated.solver.harness_files(pr, generated.options, generated.ocp,
+                                             generated.scenario)
+    digest = hashlib.sha256()
+    for folder_files in (support, {p.name: p.read_text() for p in sorted(generated.path.iterdir())
+                                   if p.is_file()}):
+        for name, text in sorted(folder_files.items()):
+            digest.update(name.encode() + b"\0" + text.encode() + b"\0")
+    digest.update(f"{c_flags}|{c_compiler}|{cxx_compiler}".encode())
+    key = digest.hexdigest()[:16]
+    root = Path(build_root) / f"harness-{pr.name}-{key}"
+    exe = root / "build" / "nmpc_harness"
+    if not exe.exists():
+        emit.write_folder(root / "support", support)
+        defs = {"NMPC_GENERATED_DIR": str(generated.path.resolve()),
+                "NMPC_SUPPORT_DIR": str((root / "support").resolve()),
+                "NMPC_TARGET": pr.name, f"{pr.name.upper()}_WERROR": "ON",
+                "CMAKE_C_FLAGS": c_flags, "CMAKE_CXX_FLAGS": c_flags}
+        if generated.single_precision:
+            defs[f"{pr.name.upper()}_SINGLE_PRECISION"] = "ON"
+        prefix = eigen_prefix()
+        if prefix:
+            defs["CMAKE_PREFIX_PATH"] = prefix
+        if c_compiler:
+            defs["CMAKE_C_COMPILER"] = c_compiler
+        if cxx_compiler:
+            defs["CMAKE_CXX_COMPILER"] = cxx_compiler
+        try:
+            cmake_build(harness_root(), root / "build", defs, "building the harness")
+        except BuildError as exc:
+            if "Eigen3" in str(exc):
+                raise BuildError("building the harness: Eigen 3 not found; install the test "
+                                 "extra (pip install 'nmpc-codegen[test]', which brings "
+                                 "cmeel-eigen) or libeigen3-dev") from None
+            raise
+    return Harness(exe, generated)

@@ -1,0 +1,31 @@
+# Closed-loop test harness for a generated solver folder (built by `nmpc-codegen verify`).
+#   cmake -S harness -B build -DNMPC_GENERATED_DIR=<generated folder> \
+#         -DNMPC_SUPPORT_DIR=<support folder> -DNMPC_TARGET=<problem prefix>
+# The support folder (written by nmpc-codegen) holds the plant and scenario reference in C
+# and harness_adapter.hpp, the binding of main.cpp to the solver's API.
+cmake_minimum_required(VERSION 3.13)
+project(nmpc_harness LANGUAGES C CXX)
+
+set(NMPC_GENERATED_DIR "" CACHE PATH "Generated solver folder")
+set(NMPC_SUPPORT_DIR "" CACHE PATH "Harness support folder")
+set(NMPC_TARGET "" CACHE STRING "Library target of the generated folder (the problem prefix)")
+foreach(var NMPC_GENERATED_DIR NMPC_SUPPORT_DIR NMPC_TARGET)
+    if(NOT ${var})
+        message(FATAL_ERROR "set -D${var}=...")
+    endif()
+endforeach()
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+
+# The generated folder is used exactly as a firmware tree would use it.
+add_subdirectory(${NMPC_GENERATED_DIR} solver)
+
+file(GLOB NMPC_SUPPORT_SOURCES ${NMPC_SUPPORT_DIR}/*.c)
+add_executable(nmpc_harness main.cpp ${NMPC_SUPPORT_SOURCES})
+target_include_directories(nmpc_harness PRIVATE ${NMPC_SUPPORT_DIR})
+target_link_libraries(nmpc_harness PRIVATE ${NMPC_TARGET} Eigen3::Eigen)
+set_target_properties(nmpc_harness PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON
+                      C_STANDARD 99 C_EXTENSIONS OFF)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(nmpc_harness PRIVATE -Wall -Wextra)
+endif()

@@ -1,0 +1,264 @@
+// Closed-loop test harness: runs a generated controller against the plant and writes CSV.
+//
+// Mirrors codegen/closed_loop.py operation for operation (plant RK4 with substeps and
+// zero-order hold, sample k at t = k * dt, reference angles unwrapped along time), so the C
+// closed loop can be compared with the Python reference bit for bit on the same machine.
+//
+//   nmpc_harness CONFIG     CONFIG: lines "key values...", keys below
+//   nmpc_harness --info     dimensions and workspace size
+//
+// Keys: mode closed_loop|replay, dt, steps, substeps, x0, plant_params, disturbance,
+//       params, weights (controller overrides), output (CSV path), trace (replay input).
+#include <Eigen/Dense>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "harness_adapter.hpp"
+
+namespace {
+
+using adapter::NREF;
+using adapter::NU;
+using adapter::NX;
+using StateVec = Eigen::Matrix<double, NX, 1>;
+
+struct Config {
+    std::map<std::string, std::vector<std::string>> values;
+
+    explicit Config(const std::string &path) {
+        std::ifstream in(path);
+        if (!in) throw std::runtime_error("cannot read config " + path);
+        std::string line;
+        while (std::getline(in, line)) {
+            std::istringstream words(line);
+            std::string key, word;
+            if (!(words >> key) || key[0] == '#') continue;
+            std::vector<std::string> &list = values[key];
+            while (words >> word) list.push_back(word);
+        }
+    }
+    bool has(const std::string &key) const { return values.count(key) > 0; }
+    std::string text(const std::string &key) const {
+        auto it = values.find(key);
+        if (it == values.end() || it->second.empty())
+            throw std::runtime_error("config: missing " + key);
+        return it->second[0];
+    }
+    double number(const std::string &key) const { return std::stod(text(key)); }
+    std::vector<double> numbers(const std::string &key, std::size_t expected) const {
+        std::vector<double> out;
+        auto it = values.find(key);
+        if (it == values.end()) throw std::runtime_error("config: missing " + key);
+        for (const std::string &w : it->second) out.push_back(std::stod(w));
+        if (out.size() != expected)
+            throw std::runtime_error("config: " + key + " needs " + std::to_string(expected) +
+                                     " values, got " + std::to_string(out.size()));
+        return out;
+    }
+};
+
+// The scenario reference at given times, angles unwrapped along successive calls
+// (codegen.closed_loop.ReferenceSignal).
+class ReferenceSignal {
+  public:
+    void operator()(const double *times, int count, double *P, double *Pdot) {
+        for (int i = 0; i < count; ++i) adapter::scenario_reference(times[i], P + i * NREF, Pdot + i * NREF);
+        if (!anchor_valid_) {
+            for (int j = 0; j < NREF; ++j) anchor_[j] = P[j];
+            anchor_valid_ = true;
+        }
+        for (int a = 0; a < adapter::NANGLE; ++a) {
+            const int j = adapter::ANGLES[a];
+            double prev = anchor_[j];
+            for (int i = 0; i < count; ++i) {
+                const int k = i * NREF + j;
+                P[k] = unwrap(P[k], prev);
+                prev = P[k];
+            }
+            anchor_[j] = P[j];
+        }
+    }
+
+  private:
+    static double unwrap(double raw, double previous) {
+        const double two_pi = 6.283185307179586, pi = 3.141592653589793;
+        double d = raw - previous;
+        d = d - two_pi * std::floor((d + pi) / two_pi);
+        return previous + d;
+    }
+    double anchor_[NREF > 0 ? NREF : 1] = {};
+    bool anchor_valid_ = false;
+};
+
+class Plant {
+  public:
+    Plant(std::vector<double> params, std::vector<double> disturbance, double dt, int substeps)
+        : params_(std::move(params)), dist_(std::move(disturbance)), h_(dt / substeps),
+          substeps_(substeps) {}
+
+    StateVec step(StateVec x, const double *u) const {
+        const double h = h_;
+        for (int s = 0; s < substeps_; ++s) {
+            const StateVec k1 = f(x, u);
+            const StateVec k2 = f(x + (0.5 * h) * k1, u);
+            const StateVec k3 = f(x + (0.5 * h) * k2, u);
+            const StateVec k4 = f(x + h * k3, u);
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+        }
+        return x;
+    }
+
+  private:
+    StateVec f(const StateVec &x, const double *u) const {
+        StateVec xdot;
+        adapter::plant(x.data(), u, params_.data(), dist_.data(), xdot.data());
+        return xdot;
+    }
+    std::vector<double> params_, dist_;
+    double h_;
+    int substeps_;
+};
+
+void write_row(FILE *out, const std::vector<double> &row) {
+    for (std::size_t i = 0; i < row.size(); ++i)
+        std::fprintf(out, i ? ",%.17g" : "%.17g", row[i]);
+    std::fputc('\n', out);
+}
+
+void configure(adapter::Controller &ctl, const Config &cfg) {
+    ctl.setup();
+    if (cfg.has("params")) {
+        const std::vector<double> p = cfg.numbers("params", adapter::NPARAM);
+        for (int i = 0; i < adapter::NPARAM; ++i)
+            if (ctl.set_parameter(i, p[i]) != 0) throw std::runtime_error("params: refused");
+    }
+    if (cfg.has("weights")) {
+        const std::vector<double> w = cfg.numbers("weights", adapter::NWEIGHT);
+        for (int i = 0; i < adapter::NWEIGHT; ++i)
+            if (ctl.set_weight(i, w[i]) != 0) throw std::runtime_error("weights: refused");
+    }
+}
+
+// Runtime-reference mode: give the controller its reference at its stage times.
+void supply_reference(adapter::Controller &ctl, ReferenceSignal &supply, double t) {
+    if (!adapter::RUNTIME_REFERENCE) return;
+    double times[adapter::N + 1], P[(adapter::N + 1) * NREF], Pdot[(adapter::N + 1) * NREF];
+    ctl.stage_times(t, times);
+    supply(times, adapter::N + 1, P, Pdot);
+    ctl.set_reference(P, Pdot);
+}
+
+int closed_loop(const Config &cfg) {
+    const double dt = cfg.number("dt");
+    const int steps = static_cast<int>(cfg.number("steps"));
+    const std::vector<double> x0 = cfg.numbers("x0", NX);
+    Plant plant(cfg.numbers("plant_params", adapter::NPARAM),
+                cfg.numbers("disturbance", adapter::NDIST), dt,
+                static_cast<int>(cfg.number("substeps")));
+    static adapter::Controller ctl;  // static: the workspace may be large for a stack
+    configure(ctl, cfg);
+    ReferenceSignal record, supply;
+    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
+    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
+    std::fputs("t", out);
+    for (const char *name : adapter::STATE_NAMES) std::fprintf(out, ",%s", name);
+    for (const char *name : adapter::INPUT_NAMES) std::fprintf(out, ",%s", name);
+    for (const char *name : adapter::REF_NAMES) std::fprintf(out, ",ref_%s", name);
+    std::fputs(",status,residual\n", out);
+    StateVec x = Eigen::Map<const StateVec>(x0.data());
+    double u[NU];
+    for (int k = 0; k <= steps; ++k) {
+        const double t = static_cast<double>(k) * dt;
+        if (k > 0) x = plant.step(x, u);
+        supply_reference(ctl, supply, t);
+        const int status = k == 0 ? ctl.init(t, x.data(), u) : ctl.update(t, x.data(), u);
+        double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
+        record(&t, 1, ref, rate);
+        std::vector<double> row{t};
+        row.insert(row.end(), x.data(), x.data() + NX);
+        row.insert(row.end(), u, u + NU);
+        row.insert(row.end(), ref, ref + NREF);
+        row.push_back(status);
+        row.push_back(ctl.residual_norm());
+        write_row(out, row);
+    }
+    std::fclose(out);
+    return 0;
+}
+
+// Step-by-step replay: the Python closed loop's measured states, and before each update its
+// solution (U, Udot), so that every step is compared from identical inputs.
+int replay(const Config &cfg) {
+    const double dt = cfg.number("dt");
+    std::ifstream trace(cfg.text("trace"));
+    if (!trace) throw std::runtime_error("cannot read trace " + cfg.text("trace"));
+    int samples = 0, nsol = 0, nx = 0;
+    trace >> samples >> nsol >> nx;
+    if (nsol != adapter::NSOL || nx != NX) throw std::runtime_error("trace: dimension mismatch");
+    static adapter::Controller ctl;
+    configure(ctl, cfg);
+    ReferenceSignal supply;
+    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
+    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
+    std::vector<double> U(nsol), Udot(nsol), Ucur(nsol), Udcur(nsol);
+    double x[NX], u[NU];
+    for (int k = 0; k < samples; ++k) {
+        double t;
+        trace >> t;
+        for (double &v : x) trace >> v;
+        for (double &v : U) trace >> v;
+        for (double &v : Udot) trace >> v;
+        if (!trace) throw std::runtime_error("trace: truncated at sample " + std::to_string(k));
+        if (t != static_cast<double>(k) * dt) throw std::runtime_error("trace: unexpected time");
+        supply_reference(ctl, supply, t);
+        int status;
+        if (k == 0) {
+            status = ctl.init(t, x, u);
+        } else {
+            status = ctl.update(t, x, u);
+        }
+        ctl.get_solution(Ucur.data(), Udcur.data());
+        std::vector<double> row{static_cast<double>(k), static_cast<double>(status),
+                                ctl.residual_norm()};
+        row.insert(row.end(), Ucur.begin(), Ucur.end());
+        row.insert(row.end(), Udcur.begin(), Udcur.end());
+        write_row(out, row);
+        // The next step starts from the Python solution of this sample.
+        if (ctl.set_solution(U.data(), Udot.data()) != 0)
+            throw std::runtime_error("replay: solution refused at sample " + std::to_string(k));
+    }
+    std::fclose(out);
+    return 0;
+}
+
+}  // namespace
+
+int main(int argc, char **argv) {
+    try {
+        if (argc == 2 && std::string(argv[1]) == "--info") {
+            std::printf("nx %d\nnu %d\nnref %d\nn %d\nworkspace_bytes %zu\nreal_bytes %zu\n", NX,
+                        NU, NREF, adapter::NSOL, adapter::Controller::workspace_bytes(),
+                        adapter::Controller::real_bytes());
+            return 0;
+        }
+        if (argc != 2) {
+            std::fprintf(stderr, "usage: %s CONFIG | --info\n", argv[0]);
+            return 2;
+        }
+        const Config cfg(argv[1]);
+        const std::string mode = cfg.text("mode");
+        if (mode == "closed_loop") return closed_loop(cfg);
+        if (mode == "replay") return replay(cfg);
+        throw std::runtime_error("unknown mode " + mode);
+    } catch (const std::exception &e) {
+        std::fprintf(stderr, "nmpc_harness: %s\n", e.what());
+        return 1;
+    }
+}
