@@ -87,6 +87,13 @@ class Trajectory:
     status: np.ndarray     # (K+1,) bit mask
     residual: np.ndarray   # (K+1,) ||G|| of the returned solution
     meta: dict = field(default_factory=dict)
+    solution: np.ndarray | None = None  # (K+1, 2 n): the solver state (U, Udot) after sample k
+
+    def replay_trace(self) -> np.ndarray:
+        """Rows t_k, x_k, U_k, Udot_k: the input of the step-by-step replay check."""
+        if self.solution is None:
+            raise ValueError("this run did not record the solver state")
+        return np.hstack([self.t[:, None], self.x, self.solution])
 
 
 class ReferenceSignal:
@@ -132,8 +139,9 @@ class Plant:
 
 
 def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFunctions | None = None,
-             progress=None) -> Trajectory:
-    """Run `controller` (init(t, x) / update(t, x) -> (u, status)) against the plant."""
+             progress=None, record_solution: bool = False) -> Trajectory:
+    """Run `controller` (init(t, x) / update(t, x) -> (u, status)) against the plant; with
+    record_solution, also its state get_solution() after every sample (for the replay)."""
     ocp = ocp or OcpFunctions(problem)
     scenario = problem.scenario(settings.scenario)
     dt = problem.sample_time
@@ -148,6 +156,7 @@ def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFuncti
     REF = np.zeros((K, problem.nref))
     ST = np.zeros(K, dtype=np.int64)
     RES = np.zeros(K)
+    SOL = [] if record_solution else None
     x = settings.x0.copy()
     for k in range(K):
         t = float(k) * dt
@@ -158,6 +167,9 @@ def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFuncti
         u, status = controller.init(t, x) if k == 0 else controller.update(t, x)
         X[k], Uo[k], ST[k], RES[k] = x, u, status, controller.residual_norm
         REF[k] = record_ref(t)[0]
+        if SOL is not None:
+            SOL.append(np.concatenate(controller.get_solution()))
         if progress is not None:
             progress(k + 1, K)
-    return Trajectory(T, X, Uo, REF, ST, RES)
+    return Trajectory(T, X, Uo, REF, ST, RES,
+                      solution=None if SOL is None else np.array(SOL))

@@ -78,6 +78,13 @@ class Harness:
                           status=data[:, -2].astype(np.int64), residual=data[:, -1],
                           meta={"csv": str(out)})
 
+    def timing(self, settings: RunSettings, work: Path, repeat: int = 3) -> np.ndarray:
+        """Wall time (ns) of every update over `repeat` closed loops."""
+        out = work / "timing.txt"
+        self._run({"mode": "timing", **self._settings(settings, None, None), "repeat": repeat,
+                   "output": out}, work)
+        return np.loadtxt(out, ndmin=1)
+
     def replay(self, settings: RunSettings, trace: np.ndarray, work: Path, params=None,
                weights=None) -> np.ndarray:
         """Replay a Python trace (rows t, x, U, Udot); rows k, status, residual, U, Udot."""
@@ -100,8 +107,9 @@ def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODU
     support = generated.solver.harness_files(pr, generated.options, generated.ocp,
                                              generated.scenario)
     digest = hashlib.sha256()
-    for folder_files in (support, {p.name: p.read_text() for p in sorted(generated.path.iterdir())
-                                   if p.is_file()}):
+    sources = {p.name: p.read_text() for p in sorted(harness_root().iterdir()) if p.is_file()}
+    folder = {p.name: p.read_text() for p in sorted(generated.path.iterdir()) if p.is_file()}
+    for folder_files in (support, folder, sources):
         for name, text in sorted(folder_files.items()):
             digest.update(name.encode() + b"\0" + text.encode() + b"\0")
     digest.update(f"{c_flags}|{c_compiler}|{cxx_compiler}".encode())

@@ -7,10 +7,12 @@
 //   nmpc_harness CONFIG     CONFIG: lines "key values...", keys below
 //   nmpc_harness --info     dimensions and workspace size
 //
-// Keys: mode closed_loop|replay, dt, steps, substeps, x0, plant_params, disturbance,
-//       params, weights (controller overrides), output (CSV path), trace (replay input).
+// Keys: mode closed_loop|replay|timing, dt, steps, substeps, x0, plant_params, disturbance,
+//       params, weights (controller overrides), output (CSV path), trace (replay input),
+//       repeat (timing: closed loops to run; the output gets one line per update, in ns).
 #include <Eigen/Dense>
 
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -155,6 +157,42 @@ void supply_reference(adapter::Controller &ctl, ReferenceSignal &supply, double 
     ctl.set_reference(P, Pdot);
 }
 
+// Wall time of every update over `repeat` closed loops (the plant runs between the calls).
+int timing(const Config &cfg) {
+    const double dt = cfg.number("dt");
+    const int steps = static_cast<int>(cfg.number("steps"));
+    const int repeat = static_cast<int>(cfg.number("repeat"));
+    const std::vector<double> x0 = cfg.numbers("x0", NX);
+    Plant plant(cfg.numbers("plant_params", adapter::NPARAM),
+                cfg.numbers("disturbance", adapter::NDIST), dt,
+                static_cast<int>(cfg.number("substeps")));
+    static adapter::Controller ctl;
+    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
+    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
+    for (int rep = 0; rep < repeat; ++rep) {
+        configure(ctl, cfg);
+        ReferenceSignal supply;
+        StateVec x = Eigen::Map<const StateVec>(x0.data());
+        double u[NU];
+        for (int k = 0; k <= steps; ++k) {
+            const double t = static_cast<double>(k) * dt;
+            if (k > 0) x = plant.step(x, u);
+            supply_reference(ctl, supply, t);
+            if (k == 0) {
+                ctl.init(t, x.data(), u);
+                continue;
+            }
+            const auto start = std::chrono::steady_clock::now();
+            ctl.update(t, x.data(), u);
+            const auto stop = std::chrono::steady_clock::now();
+            std::fprintf(out, "%lld\n", static_cast<long long>(
+                std::chrono::duration_cast<std::chrono::nanoseconds>(stop - start).count()));
+        }
+    }
+    std::fclose(out);
+    return 0;
+}
+
 int closed_loop(const Config &cfg) {
     const double dt = cfg.number("dt");
     const int steps = static_cast<int>(cfg.number("steps"));
@@ -256,6 +294,7 @@ int main(int argc, char **argv) {
         const std::string mode = cfg.text("mode");
         if (mode == "closed_loop") return closed_loop(cfg);
         if (mode == "replay") return replay(cfg);
+        if (mode == "timing") return timing(cfg);
         throw std::runtime_error("unknown mode " + mode);
     } catch (const std::exception &e) {
         std::fprintf(stderr, "nmpc_harness: %s\n", e.what());

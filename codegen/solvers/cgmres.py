@@ -165,6 +165,7 @@ class CGMRESController:
         self.weights = problem.default_weights()
         self.T_f = self.N * problem.prediction_step
         self.initialized = False
+        self.U, self.Udot = self.U0.copy(), np.zeros(self.n)
         self.t_start = 0.0
         self.anchor = None
         self._ref_given = None
@@ -419,6 +420,9 @@ class CGMRESController:
         self._G_prev = self.G(self.U, x, P, dtau, self.gamma)
         self.residual_norm = norm(self._G_prev)
         return self.U[:self.nu].copy(), status | self._monitor()
+
+    def get_solution(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.U.copy(), self.Udot.copy()
 
     def set_solution(self, U, Udot) -> int:
         """Overwrite the warm-start state (the replay check uses this); the cached residual

@@ -1,0 +1,289 @@
+"""Command-line interface: nmpc-codegen build | simulate | verify."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import NmpcError, UsageError
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show defaults that say something (not None / False)."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False, [], argparse.SUPPRESS):
+            return action.help
+        return super()._get_help_string(action)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _x0(text: str):
+    if text == "reference":
+        return "reference"
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers or 'reference', got {text!r}") from None
+
+
+def _assignment(text: str):
+    name, sep, value = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _problem_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", metavar="PROBLEM.py", help="problem description file")
+    p.add_argument("--preset", default=None,
+                   help="solver settings preset (default: the solver's default, 'dissertation')")
+    p.add_argument("--horizon", type=_positive_int, default=None, metavar="N",
+                   help="prediction horizon N (default: the problem's)")
+    p.add_argument("--reference-mode", choices=["compiled", "runtime"], default=None,
+                   help="reference compiled into the C, or supplied at run time "
+                        "(default: the problem's)")
+    p.add_argument("--build-dir", default=None, metavar="DIR",
+                   help="cache of compiled harnesses (default: $NMPC_CODEGEN_BUILD_DIR or "
+                        "~/.cache/nmpc-codegen)")
+
+
+def _run_args(p: argparse.ArgumentParser, scenario_help: str) -> None:
+    p.add_argument("--scenario", default=None, help=scenario_help)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="closed-loop duration in seconds (default: the scenario's)")
+    p.add_argument("--x0", type=_x0, default=None, metavar="V,V,...",
+                   help="initial state, or 'reference' for x_d(0) (default: the scenario's)")
+    p.add_argument("--plant-param", type=_assignment, action="append", default=[],
+                   metavar="NAME=V", help="plant parameter differing from the model (repeatable)")
+    p.add_argument("--disturbance", type=_assignment, action="append", default=[],
+                   metavar="NAME=V", help="constant plant disturbance (repeatable)")
+
+
+def parser() -> argparse.ArgumentParser:
+    top = _Parser(prog="nmpc-codegen", description=__doc__.splitlines()[0],
+                  formatter_class=_Formatter)
+    top.add_argument("--version", action="version", version=f"nmpc-codegen {__version__}")
+    sub = top.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    fmt = _Formatter
+
+    b = sub.add_parser("build", help="generate the C solver folder and compile it",
+                       formatter_class=fmt)
+    _problem_args(b)
+    b.add_argument("-o", "--output", default=None, metavar="DIR",
+                   help="output folder (default: ./<problem name>)")
+    b.add_argument("--run", action="store_true",
+                   help="also run the scenario in closed loop with the C solver, print the "
+                        "metrics and write a PNG plot")
+    b.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="plot path for --run (default: <DIR>-<scenario>.png)")
+    _run_args(b, "scenario: the compiled reference, and the run of --run (default: the first)")
+
+    s = sub.add_parser("simulate", help="closed loop with the Python reference or the C solver",
+                       formatter_class=fmt)
+    _problem_args(s)
+    _run_args(s, "scenario to run (default: the problem's first)")
+    s.add_argument("--backend", choices=["python", "c"], default="python",
+                   help="which implementation controls the plant")
+    s.add_argument("--csv", default=None, metavar="FILE", help="write the run as CSV")
+    s.add_argument("--plot", default=None, metavar="FILE.png", help="write a PNG plot")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+
+    v = sub.add_parser("verify", help="C harness against the Python reference (closed loop "
+                       "and step-by-step replay)", formatter_class=fmt)
+    _problem_args(v)
+    _run_args(v, "scenario to verify (default: the problem's first)")
+    v.add_argument("--tolerance", type=float, default=1e-8,
+                   help="largest relative deviation accepted")
+    v.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="write a PNG overlaying the C and Python runs")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    return top
+
+
+def _load(args):
+    from .loader import load_problem
+    problem = load_problem(args.problem)
+    changes = {}
+    if args.horizon is not None:
+        changes["N"] = args.horizon
+    if args.reference_mode is not None:
+        changes["reference_mode"] = args.reference_mode
+    return problem.replace(**changes) if changes else problem
+
+
+def _root(args) -> Path:
+    from .verify import cache_dir
+    return Path(args.build_dir) if args.build_dir else cache_dir()
+
+
+def _settings(problem, args):
+    from .closed_loop import RunSettings
+    return RunSettings.from_scenario(problem, problem.scenario(args.scenario), args.duration,
+                                     args.x0, plant_overrides=dict(args.plant_param),
+                                     disturbance=dict(args.disturbance))
+
+
+class Progress:
+    """A progress line on stderr when it is a terminal; silent otherwise."""
+
+    def __init__(self, label: str):
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.tty:
+            return
+        pct = 100 * done // max(total, 1)
+        if pct != self.last:
+            self.last = pct
+            sys.stderr.write(f"\r{self.label}: {pct:3d}%")
+            if done >= total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _print_metrics(summary: dict, label: str) -> None:
+    mse = ", ".join(f"{k} {v:.4g}" for k, v in summary["mse"].items())
+    umax = ", ".join(f"{k} {v:.1f}" for k, v in summary["max_abs_input"].items())
+    print(f"{label}: tracked {'yes' if summary['tracked'] else 'NO (residual left its bound)'}; "
+          f"MSE {mse}; max |u| {umax}; max ||F|| {summary['max_residual']:.3g}")
+
+
+def _jsonable(report: dict) -> dict:
+    return {k: v for k, v in report.items() if not k.startswith("_")}
+
+
+def cmd_build(args) -> int:
+    from . import build
+    from .verify import run_c, run_summary
+    problem = _load(args)
+    out = Path(args.output or problem.name)
+    generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario)
+    root = _root(args)
+    key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:10]
+    lib = build.compile_library(out, root / "library" / f"{problem.name}-{key}")
+    print(f"generated {out}/ ({generated.solver_name}, preset {generated.preset}, N = "
+          f"{problem.N}); compiled {lib.name} with -Wall -Wextra -Wpedantic -Werror")
+    if args.run:
+        from .plot import plot_runs
+        settings = _settings(generated.problem, args)
+        traj = run_c(generated, settings, root)
+        summary = run_summary(generated.problem, traj)
+        _print_metrics(summary, f"C closed loop, scenario {settings.scenario}, "
+                                f"{summary['steps']} samples")
+        from .harness import build_harness
+        info = build_harness(generated, root).info()
+        print(f"workspace {info['workspace_bytes']} bytes, "
+              f"{generated.options.k_max + 3} residual evaluations per update")
+        plot = Path(args.plot or f"{str(out).rstrip('/')}-{settings.scenario}.png")
+        plot_runs(generated.problem, {"C": traj}, plot,
+                  f"{problem.name}: {settings.scenario}, N = {problem.N}")
+        print(f"plot: {plot}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .closed_loop import simulate
+    from .verify import generated_for, run_c, run_summary
+    problem = _load(args)
+    root = _root(args)
+    generated = generated_for(problem, args.scenario, args.preset, root)
+    settings = _settings(generated.problem, args)
+    if args.backend == "c":
+        traj = run_c(generated, settings, root)
+    else:
+        traj = simulate(generated.problem, generated.controller(), settings, generated.ocp,
+                        progress=Progress(f"simulate {settings.scenario}"))
+    summary = run_summary(generated.problem, traj)
+    if args.csv:
+        _write_csv(generated.problem, traj, args.csv)
+    if args.plot:
+        from .plot import plot_runs
+        plot_runs(generated.problem, {args.backend: traj}, args.plot,
+                  f"{problem.name}: {settings.scenario}, N = {problem.N}, {args.backend}")
+    if args.json:
+        print(json.dumps({"backend": args.backend, "scenario": settings.scenario,
+                          "horizon": problem.N, "preset": generated.preset, **summary},
+                         indent=2))
+    else:
+        _print_metrics(summary, f"{args.backend} closed loop, scenario {settings.scenario}, "
+                                f"N = {problem.N}")
+        for path in filter(None, [args.csv, args.plot]):
+            print(f"wrote {path}")
+    return 0
+
+
+def _write_csv(problem, traj, path) -> None:
+    cols = (["t"] + problem.state_names + problem.input_names
+            + [f"ref_{r.name}" for r in problem.reference_specs] + ["status", "residual"])
+    data = np.hstack([traj.t[:, None], traj.x, traj.u, traj.ref, traj.status[:, None],
+                      traj.residual[:, None]])
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
+
+
+def cmd_verify(args) -> int:
+    from .verify import verify
+    problem = _load(args)
+    report = verify(problem, args.scenario, args.preset, args.duration, args.x0,
+                    args.tolerance, _root(args), progress=Progress("Python closed loop"),
+                    plant_overrides=dict(args.plant_param), disturbance=dict(args.disturbance))
+    if args.plot:
+        from .plot import plot_runs
+        plot_runs(problem, report["_runs"], args.plot,
+                  f"{problem.name}: {report['scenario']}, N = {report['horizon']}: C vs Python")
+    if args.json:
+        print(json.dumps(_jsonable(report), indent=2))
+    else:
+        print(f"verify {report['problem']} scenario {report['scenario']} N = {report['horizon']} "
+              f"({report['preset']} preset), {report['steps']} samples")
+        print(f"  replay: max relative deviation of U {report['max_rel_step_dev']:.3g}")
+        checked = "" if report["closed_loop_checked"] else \
+            " (not checked: the run lost track, rounding differences may grow)"
+        print(f"  closed loop: states {report['max_rel_state_dev']:.3g}, inputs "
+              f"{report['max_rel_input_dev']:.3g}{checked}")
+        _print_metrics(report, "  C run")
+        print("  PASSED" if report["passed"] else "  FAILED: " + "; ".join(report["failures"]))
+    return 0 if report["passed"] else 1
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify}[
+            args.command](args)
+    except NmpcError as exc:
+        print(f"nmpc-codegen {args.command}: error: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc, UsageError) else 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

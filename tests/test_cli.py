@@ -1,0 +1,92 @@
+"""The command-line workflow of SPEC 2: build --run, simulate, verify."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import FALCON, ROOT
+
+
+def cli(*args, build_root=None, check=True):
+    env = None
+    if build_root is not None:
+        import os
+        env = {**os.environ, "NMPC_CODEGEN_BUILD_DIR": str(build_root)}
+    proc = subprocess.run([sys.executable, "-m", "codegen.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=ROOT, env=env)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_build_run_prints_metrics_and_writes_plot(tmp_path, build_root):
+    out = tmp_path / "falcon_cgmres"
+    proc = cli("build", FALCON, "-o", out, "--run", "--duration", "8", build_root=build_root)
+    assert (out / "falcon_cgmres.c").exists() and (out / "CMakeLists.txt").exists()
+    assert "-Werror" in proc.stdout
+    assert "C closed loop, scenario circle, 80 samples: tracked yes" in proc.stdout
+    assert "MSE X" in proc.stdout and "workspace" in proc.stdout
+    plot = tmp_path / "falcon_cgmres-circle.png"
+    assert plot.exists() and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_simulate_json_csv_plot(tmp_path, build_root, backend):
+    csv, png = tmp_path / "run.csv", tmp_path / "run.png"
+    proc = cli("simulate", FALCON, "--scenario", "sine", "--backend", backend, "--horizon", "5",
+               "--duration", "6", "--x0", "0.3,0,0,0,0,0", "--csv", csv, "--plot", png,
+               "--json", build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["backend"] == backend and report["horizon"] == 5 and report["steps"] == 60
+    assert set(report["mse"]) == {"X", "Y", "psi"}
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert data.shape == (61, 1 + 6 + 3 + 6 + 2)
+    assert png.exists()
+
+
+def test_simulate_backends_agree(build_root):
+    runs = [json.loads(cli("simulate", FALCON, "--scenario", "eight", "--backend", b,
+                           "--duration", "5", "--json", build_root=build_root).stdout)
+            for b in ("python", "c")]
+    assert runs[0]["mse"] == runs[1]["mse"]
+
+
+def test_verify_json_has_the_report_fields(build_root):
+    proc = cli("verify", FALCON, "--scenario", "circle", "--duration", "5", "--json",
+               build_root=build_root)
+    report = json.loads(proc.stdout)
+    for key in ("max_rel_step_dev", "max_rel_state_dev", "max_rel_input_dev", "tracked", "mse",
+                "max_abs_input", "steps", "status_counts"):
+        assert key in report, key
+    assert set(report["mse"]) == {"X", "Y", "psi"}
+    assert set(report["max_abs_input"]) == {"Fu", "Fv", "Fr"}
+    assert report["passed"] and report["steps"] == 50
+
+
+def test_verify_fails_above_tolerance(build_root):
+    # A negative tolerance cannot be met: the command must say FAILED and exit non-zero.
+    proc = cli("verify", FALCON, "--duration", "1", "--tolerance", "-1", build_root=build_root,
+               check=False)
+    assert proc.returncode == 1 and "FAILED" in proc.stdout
+
+
+def test_unknown_scenario_is_a_clear_error(build_root):
+    proc = cli("simulate", FALCON, "--scenario", "square", build_root=build_root, check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("nmpc-codegen simulate: error: unknown scenario 'square'; "
+                                   "problem 'falcon_cgmres' has: circle, sine, eight")
+
+
+def test_help_lists_options_with_defaults():
+    top = cli("--help").stdout
+    for command in ("build", "simulate", "verify"):
+        assert command in top
+    sim = " ".join(cli("simulate", "--help").stdout.split())
+    for option in ("--scenario", "--backend", "--horizon", "--duration", "--x0", "--csv",
+                   "--plot", "--preset", "--json"):
+        assert option in sim
+    assert "default: python" in sim
+    assert cli("--version").stdout.startswith("nmpc-codegen ")

@@ -1,0 +1,117 @@
+"""Independent checks of the derivative construction and of the solver's building blocks."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from codegen.solvers import cgmres
+from codegen.solvers.vec import unwrap
+from codegen.symbolic import OcpFunctions
+
+M = {"Mu": 283.6, "Mv": 593.2, "Mr": 29.0, "Xu": 26.9, "Yv": 35.8, "Nr": 3.5, "Du": 241.3,
+     "Dv": 503.8, "Dr": 76.9}
+
+
+def appendix_b(x, lam, tau, xd, q, r):
+    """H_x and H_u of Appendix B by hand, with the SPEC 8 errata applied (no barrier)."""
+    X, Y, psi, u, v, w = x
+    l1, l2, l3, l4, l5, l6 = lam
+    Mu, Mv, Mr = M["Mu"], M["Mv"], M["Mr"]
+    e = x - xd
+    c, s = math.cos(psi), math.sin(psi)
+    Hx = np.array([
+        2 * q[0] * e[0],
+        2 * q[1] * e[1],
+        2 * q[2] * e[2] - l1 * u * s - l1 * v * c + l2 * u * c - l2 * v * s,
+        2 * q[3] * e[3] + l1 * c + l2 * s - l4 * M["Xu"] / Mu - l5 * Mu / Mv * w
+        + l6 * (Mu - Mv) / Mr * v - 2 * l4 * M["Du"] / Mu * abs(u),
+        2 * q[4] * e[4] - l1 * s + l2 * c + l4 * Mv / Mu * w - l5 * M["Yv"] / Mv
+        + l6 * (Mu - Mv) / Mr * u - 2 * l5 * M["Dv"] / Mv * abs(v),
+        2 * q[5] * e[5] + l3 + l4 * Mv / Mu * v - l5 * Mu / Mv * u - l6 * M["Nr"] / Mr
+        - 2 * l6 * M["Dr"] / Mr * abs(w),
+    ])
+    Hu = np.array([2 * r[0] * tau[0] + l4 / Mu, 2 * r[1] * tau[1] + l5 / Mv,
+                   2 * r[2] * tau[2] + l6 / Mr])
+    return Hx, Hu
+
+
+def test_stage_derivatives_match_appendix_b_with_errata(falcon):
+    ocp = OcpFunctions(falcon)
+    _, adj, _, _, _ = ocp._stage_functions
+    rng = np.random.default_rng(1)
+    q, r = falcon.default_weights()[:6], falcon.default_weights()[6:9]
+    for _ in range(50):
+        x = rng.normal(size=6)
+        lam = rng.normal(size=6) * 100
+        tau = rng.uniform(-400, 400, 3)
+        xd = rng.normal(size=6)
+        dtau = 0.1
+        lam_prev, Hu = (np.array(v).ravel() for v in adj(x, tau, lam, xd, dtau,
+                                                         falcon.default_parameters(),
+                                                         falcon.default_weights()))
+        Hx_ref, Hu_ref = appendix_b(x, lam, tau, xd, q, r)
+        np.testing.assert_allclose((lam_prev - lam) / dtau, Hx_ref, rtol=1e-10, atol=1e-8)
+        np.testing.assert_allclose(Hu, Hu_ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("disc", ["euler", "rk4"])
+def test_residual_is_the_scaled_cost_gradient(falcon, disc):
+    """F0 (explicit adjoint sweep) equals dJ/dU / dtau (CasADi reverse mode on the cost)."""
+    pr = falcon.replace(discretization=disc, N=6)
+    ocp = OcpFunctions(pr)
+    U = ca.SX.sym("U", pr.nu * pr.N)
+    x0, P, dtau = ca.SX.sym("x0", 6), ca.SX.sym("P", 6 * (pr.N + 1)), ca.SX.sym("dtau")
+    th, w = ca.SX.sym("th", pr.nparam), ca.SX.sym("w", pr.nweight)
+    grad = ca.Function("g", [U, x0, P, dtau, th, w],
+                       [ca.gradient(ocp.cost(U, x0, P, dtau, th, w), U) / dtau])
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        args = [rng.uniform(-300, 300, pr.nu * pr.N), rng.normal(size=6),
+                rng.normal(size=6 * (pr.N + 1)), 0.1, pr.default_parameters(),
+                pr.default_weights()]
+        a, b = np.array(ocp.residual(*args)).ravel(), np.array(grad(*args)).ravel()
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+
+
+def test_full_gmres_solves_the_newton_system(falcon):
+    """With k = N nu the forward-difference GMRES gives the solution of the linear system."""
+    pr = falcon.replace(N=4)
+    ocp = OcpFunctions(pr)
+    ctl = cgmres.controller(pr, cgmres.options_for(pr), ocp, pr.scenario("circle"))
+    rng = np.random.default_rng(3)
+    n = ctl.n
+    U = rng.uniform(-200, 200, n)
+    x = rng.normal(size=6)
+    P = rng.normal(size=6 * (pr.N + 1))
+    gamma, d = 0.1, ctl.opts.fd_step
+    G0 = ctl.G(U, x, P, 0.1, gamma)
+    J = np.column_stack([(ctl.G(U + d * e, x, P, 0.1, gamma) - G0) / d for e in np.eye(n)])
+    b = rng.normal(size=n)
+    y, res = ctl._gmres(U, x, P, 0.1, gamma, G0, b, np.zeros(n), n)
+    np.testing.assert_allclose(J @ y, b, rtol=1e-6, atol=1e-6 * np.abs(b).max())
+
+
+def test_reference_is_continuous_and_consistent(falcon):
+    """psi_d is unwrapped (continuous over many turns) and r_d is its time derivative."""
+    ocp = OcpFunctions(falcon)
+    ref = ocp.reference(falcon.scenario("circle"), "r")
+    ts = np.arange(0, 40.0, 0.05)
+    psi = []
+    prev = None
+    for t in ts:
+        p = float(ref(t)[0][2])
+        prev = p if prev is None else unwrap(p, prev)
+        psi.append(prev)
+    psi = np.array(psi)
+    assert np.max(np.abs(np.diff(psi))) < 0.05  # no 2 pi jumps
+    np.testing.assert_allclose(psi, 0.5 * ts + math.pi / 2, atol=1e-12)
+    for sc in ("sine", "eight"):
+        f = ocp.reference(falcon.scenario(sc), "r")
+        for t in (0.3, 7.7, 21.1):
+            p, pdot = (np.array(v).ravel() for v in f(t))
+            h = 1e-6
+            num = (unwrap(float(f(t + h)[0][2]), p[2]) - unwrap(float(f(t - h)[0][2]), p[2]))
+            assert abs(num / (2 * h) - p[5]) < 1e-6  # r_d = d psi_d / dt
+            assert abs(pdot[2] - p[5]) < 1e-12      # exact derivative of psi_d

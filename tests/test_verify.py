@@ -1,0 +1,79 @@
+"""The generated C against the Python reference, in step-by-step replay and closed loop."""
+
+import numpy as np
+import pytest
+
+from codegen.closed_loop import RunSettings, simulate
+from codegen.solvers.cgmres import DIVERGED
+from codegen.verify import generated_for, verify
+
+TOL = 1e-8
+
+
+def check_bounds(problem, report):
+    """Every input strictly inside its bounds at every sample, in both runs."""
+    for run in report["_runs"].values():
+        for j, inp in enumerate(problem.input_specs):
+            assert np.all(run.u[:, j] > inp.lower) and np.all(run.u[:, j] < inp.upper), inp.name
+            assert np.all(np.isfinite(run.u[:, j]))
+
+
+def check_tracked_flag(report, bound):
+    c = report["_runs"]["C"]
+    diverged = bool(np.any(c.status & DIVERGED))
+    assert report["tracked"] == (not diverged)
+    assert diverged == bool(np.any(c.residual > bound))
+
+
+@pytest.mark.parametrize("scenario,horizon", [
+    ("circle", 10), ("sine", 10), ("eight", 10), ("sine", 5), ("sine", 20), ("eight", 20)])
+def test_replay_from_x0(falcon, build_root, scenario, horizon):
+    pr = falcon.replace(N=horizon)
+    report = verify(pr, scenario, "dissertation", root=build_root, tolerance=TOL)
+    assert report["max_rel_step_dev"] <= TOL, report["failures"]
+    assert report["passed"], report["failures"]
+    assert report["steps"] == 400
+    check_bounds(pr, report)
+    check_tracked_flag(report, falcon.solver_options["residual_bound"])
+
+
+def test_lost_run_is_reported_as_lost(falcon, build_root):
+    """The literal algorithm loses the sine at N = 20 (as published measurements say); the
+    report says so, and the replay still agrees."""
+    report = verify(falcon.replace(N=20), "sine", "dissertation", root=build_root)
+    assert report["tracked"] is False
+    assert report["status_counts"]["diverged"] > 0
+    assert report["mse"]["X"] > 0.1
+    assert report["max_rel_step_dev"] <= TOL
+
+
+@pytest.mark.parametrize("scenario", ["circle", "sine", "eight"])
+def test_closed_loop_from_the_reference(falcon, build_root, scenario):
+    report = verify(falcon, scenario, "dissertation", x0="reference", root=build_root)
+    assert report["tracked"] and report["closed_loop_checked"]
+    assert report["max_rel_state_dev"] <= TOL and report["max_rel_input_dev"] <= TOL
+    assert report["max_rel_step_dev"] <= TOL
+    assert report["mse"]["X"] < 1e-3 and report["mse"]["Y"] < 1e-3
+    check_bounds(falcon, report)
+
+
+def test_runtime_reference_matches_compiled(falcon, build_root):
+    """Supplying the reference at run time gives the same closed loop as compiling it in."""
+    rt = falcon.replace(reference_mode="runtime")
+    report = verify(rt, "eight", "dissertation", root=build_root, duration=20.0)
+    assert report["passed"], report["failures"]
+    assert report["reference_mode"] == "runtime"
+    compiled = generated_for(falcon, "eight", "dissertation", build_root)
+    settings = RunSettings.from_scenario(falcon, compiled.scenario, duration=20.0)
+    ref_run = simulate(falcon, compiled.controller(), settings, compiled.ocp)
+    np.testing.assert_array_equal(report["_runs"]["C"].x, ref_run.x)
+
+
+def test_rk4_and_horizon_schedule(falcon, build_root):
+    """The options of SPEC 5.1 beyond the preset: RK4 prediction, T(t) = T_f (1 - e^-at)."""
+    pr = falcon.replace(discretization="rk4", N=8)
+    report = verify(pr, "circle", "dissertation", root=build_root, duration=10.0,
+                    x0="reference", options={"horizon_alpha": 1.0, "k_max": 6})
+    assert report["passed"], report["failures"]
+    assert report["tracked"]
+    check_bounds(pr, report)
