@@ -122,6 +122,17 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--plot", default=None, metavar="FILE.png",
                    help="write a PNG overlaying the C and Python runs")
     v.add_argument("--json", action="store_true", help="print one JSON object")
+    r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
+                       formatter_class=fmt)
+    r.add_argument("kind", choices=["verification"],
+                   help="verification: C vs Python and tracking, scenarios x horizons, from the "
+                        "scenario's x0 and from the reference")
+    _problem_args(r)
+    r.add_argument("--scenarios", default=None, metavar="A,B",
+                   help="scenarios (default: all of the problem's)")
+    r.add_argument("--horizons", default="5,10,20", metavar="N,N", help="horizons")
+    r.add_argument("-o", "--output", default=None, metavar="FILE.md",
+                   help="write the table here (default: print it)")
     return top
 
 
@@ -273,11 +284,34 @@ def cmd_verify(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def cmd_report(args) -> int:
+    from .reports import verification_table
+    problem = _load(args)
+    scenarios = args.scenarios.split(",") if args.scenarios else list(problem.scenarios)
+    for sc in scenarios:
+        problem.scenario(sc)
+    try:
+        horizons = [int(v) for v in args.horizons.split(",")]
+    except ValueError:
+        raise UsageError(f"--horizons {args.horizons!r}: expected integers like 5,10,20") from None
+    command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
+        else f"nmpc-codegen report {args.kind} {args.problem}"
+    text = verification_table(problem, scenarios, horizons, args.preset, _root(args), command,
+                              progress=Progress(f"report {args.kind}"))
+    if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(text)
+        print(f"wrote {args.output}")
+    else:
+        print(text)
+    return 0
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        return {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify}[
-            args.command](args)
+        return {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify,
+                "report": cmd_report}[args.command](args)
     except NmpcError as exc:
         print(f"nmpc-codegen {args.command}: error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, UsageError) else 1
