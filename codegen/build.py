@@ -88,6 +88,20 @@ def cmake_build(source: Path, build: Path, definitions: dict[str, str], what: st
     _run(cmd, f"{what}: build")
 
 
+def workspace_bytes(generated: Path, library: Path, prefix: str, build: Path,
+                    c_compiler: str | None = None) -> int:
+    """sizeof(<prefix>_workspace), by compiling and running a probe against the folder."""
+    probe = Path(build) / "sizeof_probe.c"
+    probe.write_text(f'#include <stdio.h>\n#include "{prefix}.h"\n'
+                     f'int main(void) {{ printf("%lu\\n", (unsigned long)sizeof({prefix}_workspace));'
+                     " return 0; }\n")
+    exe = Path(build) / "sizeof_probe"
+    cc = c_compiler or shutil.which("cc") or "gcc"
+    _run([cc, "-std=c99", "-I", str(generated), str(probe), "-o", str(exe)],
+         "workspace size probe")
+    return int(_run([str(exe)], "workspace size probe").strip())
+
+
 def compile_library(generated: Path, build: Path, c_compiler: str | None = None,
                     werror: bool = True, c_flags: str = "-O2") -> Path:
     """Build the generated folder on its own (as a firmware tree would); the .a path."""

@@ -198,9 +198,12 @@ def cmd_build(args) -> int:
     generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario)
     root = _root(args)
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:10]
-    lib = build.compile_library(out, root / "library" / f"{problem.name}-{key}")
+    lib_dir = root / "library" / f"{problem.name}-{key}"
+    lib = build.compile_library(out, lib_dir)
+    size = build.workspace_bytes(out, lib, problem.name, lib_dir)
     print(f"generated {out}/ ({generated.solver_name}, preset {generated.preset}, N = "
-          f"{problem.N}); compiled {lib.name} with -Wall -Wextra -Wpedantic -Werror")
+          f"{problem.N}); compiled {lib.name} with -Wall -Wextra -Wpedantic -Werror; "
+          f"sizeof({problem.name}_workspace) = {size} bytes")
     if args.run:
         from .plot import plot_runs
         settings = _settings(generated.problem, args)
@@ -208,10 +211,7 @@ def cmd_build(args) -> int:
         summary = run_summary(generated.problem, traj)
         _print_metrics(summary, f"C closed loop, scenario {settings.scenario}, "
                                 f"{summary['steps']} samples")
-        from .harness import build_harness
-        info = build_harness(generated, root).info()
-        print(f"workspace {info['workspace_bytes']} bytes, "
-              f"{generated.options.k_max + 3} residual evaluations per update")
+        print(f"{generated.options.k_max + 3} residual evaluations per update")
         plot = Path(args.plot or f"{str(out).rstrip('/')}-{settings.scenario}.png")
         plot_runs(generated.problem, {"C": traj}, plot,
                   f"{problem.name}: {settings.scenario}, N = {problem.N}")

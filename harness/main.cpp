@@ -157,66 +157,50 @@ void supply_reference(adapter::Controller &ctl, ReferenceSignal &supply, double 
     ctl.set_reference(P, Pdot);
 }
 
-// Wall time of every update over `repeat` closed loops (the plant runs between the calls).
-int timing(const Config &cfg) {
-    const double dt = cfg.number("dt");
-    const int steps = static_cast<int>(cfg.number("steps"));
-    const int repeat = static_cast<int>(cfg.number("repeat"));
-    const std::vector<double> x0 = cfg.numbers("x0", NX);
-    Plant plant(cfg.numbers("plant_params", adapter::NPARAM),
-                cfg.numbers("disturbance", adapter::NDIST), dt,
-                static_cast<int>(cfg.number("substeps")));
-    static adapter::Controller ctl;
-    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
-    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
-    for (int rep = 0; rep < repeat; ++rep) {
-        configure(ctl, cfg);
-        ReferenceSignal supply;
-        StateVec x = Eigen::Map<const StateVec>(x0.data());
-        double u[NU];
-        for (int k = 0; k <= steps; ++k) {
-            const double t = static_cast<double>(k) * dt;
-            if (k > 0) x = plant.step(x, u);
-            supply_reference(ctl, supply, t);
-            if (k == 0) {
-                ctl.init(t, x.data(), u);
-                continue;
-            }
-            const auto start = std::chrono::steady_clock::now();
-            ctl.update(t, x.data(), u);
-            const auto stop = std::chrono::steady_clock::now();
-            std::fprintf(out, "%lld\n", static_cast<long long>(
-                std::chrono::duration_cast<std::chrono::nanoseconds>(stop - start).count()));
-        }
-    }
-    std::fclose(out);
-    return 0;
-}
-
-int closed_loop(const Config &cfg) {
+// One closed loop: sample k at t = k * dt, the plant stepped between samples with the input
+// held; on_sample(k, t, x, u, status, ns) sees every sample (ns: wall time of the call).
+template <class OnSample>
+void run_loop(const Config &cfg, adapter::Controller &ctl, OnSample on_sample) {
     const double dt = cfg.number("dt");
     const int steps = static_cast<int>(cfg.number("steps"));
     const std::vector<double> x0 = cfg.numbers("x0", NX);
     Plant plant(cfg.numbers("plant_params", adapter::NPARAM),
                 cfg.numbers("disturbance", adapter::NDIST), dt,
                 static_cast<int>(cfg.number("substeps")));
-    static adapter::Controller ctl;  // static: the workspace may be large for a stack
     configure(ctl, cfg);
-    ReferenceSignal record, supply;
-    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
-    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
-    std::fputs("t", out);
-    for (const char *name : adapter::STATE_NAMES) std::fprintf(out, ",%s", name);
-    for (const char *name : adapter::INPUT_NAMES) std::fprintf(out, ",%s", name);
-    for (const char *name : adapter::REF_NAMES) std::fprintf(out, ",ref_%s", name);
-    std::fputs(",status,residual\n", out);
+    ReferenceSignal supply;
     StateVec x = Eigen::Map<const StateVec>(x0.data());
     double u[NU];
     for (int k = 0; k <= steps; ++k) {
         const double t = static_cast<double>(k) * dt;
         if (k > 0) x = plant.step(x, u);
         supply_reference(ctl, supply, t);
+        const auto start = std::chrono::steady_clock::now();
         const int status = k == 0 ? ctl.init(t, x.data(), u) : ctl.update(t, x.data(), u);
+        const auto stop = std::chrono::steady_clock::now();
+        on_sample(k, t, x, u, status,
+                  static_cast<long long>(
+                      std::chrono::duration_cast<std::chrono::nanoseconds>(stop - start).count()));
+    }
+}
+
+FILE *open_output(const Config &cfg) {
+    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
+    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
+    return out;
+}
+
+int closed_loop(const Config &cfg) {
+    static adapter::Controller ctl;  // static: the workspace may be large for a stack
+    ReferenceSignal record;
+    FILE *out = open_output(cfg);
+    std::fputs("t", out);
+    for (const char *name : adapter::STATE_NAMES) std::fprintf(out, ",%s", name);
+    for (const char *name : adapter::INPUT_NAMES) std::fprintf(out, ",%s", name);
+    for (const char *name : adapter::REF_NAMES) std::fprintf(out, ",ref_%s", name);
+    std::fputs(",status,residual\n", out);
+    run_loop(cfg, ctl, [&](int, double t, const StateVec &x, const double *u, int status,
+                           long long) {
         double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
         record(&t, 1, ref, rate);
         std::vector<double> row{t};
@@ -226,6 +210,21 @@ int closed_loop(const Config &cfg) {
         row.push_back(status);
         row.push_back(ctl.residual_norm());
         write_row(out, row);
+    });
+    std::fclose(out);
+    return 0;
+}
+
+// Wall time of every update (not init) over `repeat` closed loops, one line each in ns.
+int timing(const Config &cfg) {
+    static adapter::Controller ctl;
+    FILE *out = open_output(cfg);
+    const int repeat = static_cast<int>(cfg.number("repeat"));
+    for (int rep = 0; rep < repeat; ++rep) {
+        run_loop(cfg, ctl, [&](int k, double, const StateVec &, const double *, int,
+                               long long ns) {
+            if (k > 0) std::fprintf(out, "%lld\n", ns);
+        });
     }
     std::fclose(out);
     return 0;
@@ -243,8 +242,7 @@ int replay(const Config &cfg) {
     static adapter::Controller ctl;
     configure(ctl, cfg);
     ReferenceSignal supply;
-    FILE *out = std::fopen(cfg.text("output").c_str(), "w");
-    if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
+    FILE *out = open_output(cfg);
     std::vector<double> U(nsol), Udot(nsol), Ucur(nsol), Udcur(nsol);
     double x[NX], u[NU];
     for (int k = 0; k < samples; ++k) {

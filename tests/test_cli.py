@@ -28,7 +28,7 @@ def test_build_run_prints_metrics_and_writes_plot(tmp_path, build_root):
     assert (out / "falcon_cgmres.c").exists() and (out / "CMakeLists.txt").exists()
     assert "-Werror" in proc.stdout
     assert "C closed loop, scenario circle, 80 samples: tracked yes" in proc.stdout
-    assert "MSE X" in proc.stdout and "workspace" in proc.stdout
+    assert "MSE X" in proc.stdout and "sizeof(falcon_cgmres_workspace) = " in proc.stdout
     plot = tmp_path / "falcon_cgmres-circle.png"
     assert plot.exists() and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
