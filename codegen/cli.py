@@ -107,8 +107,11 @@ def parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     _problem_args(s)
     _run_args(s, "scenario to run (default: the problem's first)")
-    s.add_argument("--backend", choices=["python", "c"], default="python",
-                   help="which implementation controls the plant")
+    s.add_argument("--backend", choices=["python", "c", "ipopt"], default="python",
+                   help="which controls the plant: the Python reference, the generated C, or "
+                        "the exact-NMPC oracle (IPOPT on the same OCP at every sample)")
+    s.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
+                   help="input bounds in the ipopt backend: the solver's barrier, or hard")
     s.add_argument("--csv", default=None, metavar="FILE", help="write the run as CSV")
     s.add_argument("--plot", default=None, metavar="FILE.png", help="write a PNG plot")
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -119,14 +122,22 @@ def parser() -> argparse.ArgumentParser:
     _run_args(v, "scenario to verify (default: the problem's first)")
     v.add_argument("--tolerance", type=float, default=1e-8,
                    help="largest relative deviation accepted")
+    v.add_argument("--oracle", action="store_true",
+                   help="also run the exact-NMPC oracle (IPOPT on the same OCP) and report its "
+                        "MSE and the suboptimality of the C run against it")
+    v.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
+                   help="input bounds of the oracle: the solver's barrier, or hard")
     v.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="write a PNG overlaying the C and Python runs")
+                   help="write a PNG overlaying the C, Python (and oracle) runs")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
-    r.add_argument("kind", choices=["verification"],
+    r.add_argument("kind", choices=["verification", "oracle"],
                    help="verification: C vs Python and tracking, scenarios x horizons, from the "
-                        "scenario's x0 and from the reference")
+                        "scenario's x0 and from the reference; oracle: the C solver against "
+                        "IPOPT on the same OCP (MSE, suboptimality)")
+    r.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
+                   help="input bounds of the oracle")
     _problem_args(r)
     r.add_argument("--scenarios", default=None, metavar="A,B",
                    help="scenarios (default: all of the problem's)")
@@ -228,6 +239,10 @@ def cmd_simulate(args) -> int:
     settings = _settings(generated.problem, args)
     if args.backend == "c":
         traj = run_c(generated, settings, root)
+    elif args.backend == "ipopt":
+        from .oracle import controller_for
+        traj = simulate(generated.problem, controller_for(generated, args.bounds), settings,
+                        generated.ocp, progress=Progress(f"IPOPT closed loop {settings.scenario}"))
     else:
         traj = simulate(generated.problem, generated.controller(), settings, generated.ocp,
                         progress=Progress(f"simulate {settings.scenario}"))
@@ -263,12 +278,15 @@ def cmd_verify(args) -> int:
     from .verify import verify
     problem = _load(args)
     report = verify(problem, args.scenario, args.preset, args.duration, args.x0,
-                    args.tolerance, _root(args), progress=Progress("Python closed loop"),
-                    plant_overrides=dict(args.plant_param), disturbance=dict(args.disturbance))
+                    args.tolerance, _root(args),
+                    progress=Progress("closed loops" + (" and oracle" if args.oracle else "")),
+                    plant_overrides=dict(args.plant_param), disturbance=dict(args.disturbance),
+                    oracle=args.bounds if args.oracle else None)
     if args.plot:
         from .plot import plot_runs
         plot_runs(problem, report["_runs"], args.plot,
-                  f"{problem.name}: {report['scenario']}, N = {report['horizon']}: C vs Python")
+                  f"{problem.name}: {report['scenario']}, N = {report['horizon']}: "
+                  + " vs ".join(report["_runs"]))
     if args.json:
         print(json.dumps(_jsonable(report), indent=2))
     else:
@@ -280,12 +298,21 @@ def cmd_verify(args) -> int:
         print(f"  closed loop: states {report['max_rel_state_dev']:.3g}, inputs "
               f"{report['max_rel_input_dev']:.3g}{checked}")
         _print_metrics(report, "  C run")
+        if args.oracle:
+            om = ", ".join(f"{k} {v:.4g}" for k, v in report["oracle_mse"].items())
+            sub = report["suboptimality"]
+            print(f"  oracle ({report['oracle_bounds']} bounds): MSE {om}; IPOPT "
+                  f"{1e3 * report['oracle_time_per_solve']['median_s']:.2f} ms per solve "
+                  f"(median)")
+            print(f"  suboptimality of the C run: mean {sub['mean']:.3g}, median "
+                  f"{sub['median']:.3g}, p95 {sub['p95']:.3g}, max {sub['max']:.3g}; "
+                  f"largest bound violation {report['max_bound_violation']:.3g}")
         print("  PASSED" if report["passed"] else "  FAILED: " + "; ".join(report["failures"]))
     return 0 if report["passed"] else 1
 
 
 def cmd_report(args) -> int:
-    from .reports import verification_table
+    from .reports import oracle_table, verification_table
     problem = _load(args)
     scenarios = args.scenarios.split(",") if args.scenarios else list(problem.scenarios)
     for sc in scenarios:
@@ -296,8 +323,13 @@ def cmd_report(args) -> int:
         raise UsageError(f"--horizons {args.horizons!r}: expected integers like 5,10,20") from None
     command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
         else f"nmpc-codegen report {args.kind} {args.problem}"
-    text = verification_table(problem, scenarios, horizons, args.preset, _root(args), command,
-                              progress=Progress(f"report {args.kind}"))
+    progress = Progress(f"report {args.kind}")
+    if args.kind == "oracle":
+        text = oracle_table(problem, scenarios, horizons, args.preset, _root(args), command,
+                            args.bounds, progress)
+    else:
+        text = verification_table(problem, scenarios, horizons, args.preset, _root(args),
+                                  command, progress)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(text)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .dsl import Problem, Scenario
 from .errors import UsageError
-from .solvers.vec import unwrap_stages
+from .vec import unwrap_stages
 from .symbolic import OcpFunctions
 
 

@@ -65,18 +65,24 @@ class Harness:
             cfg["weights"] = weights
         return cfg
 
-    def closed_loop(self, settings: RunSettings, work: Path, params=None,
-                    weights=None) -> Trajectory:
+    def closed_loop(self, settings: RunSettings, work: Path, params=None, weights=None,
+                    record_solution: bool = False) -> Trajectory:
+        """The C closed loop; with record_solution, also the input sequence U of every sample
+        (Trajectory.solution holds U, then zeros in place of Udot)."""
         pr = self.generated.problem
         out = work / "closed_loop.csv"
         self._run({"mode": "closed_loop", **self._settings(settings, params, weights),
-                   "output": out}, work)
+                   "solution": int(record_solution), "output": out}, work)
         data = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
         nx, nu, nr = pr.nx, pr.nu, pr.nref
+        k = 1 + nx + nu + nr
+        solution = None
+        if record_solution:
+            U = data[:, k + 2:]
+            solution = np.hstack([U, np.zeros_like(U)])
         return Trajectory(t=data[:, 0], x=data[:, 1:1 + nx], u=data[:, 1 + nx:1 + nx + nu],
-                          ref=data[:, 1 + nx + nu:1 + nx + nu + nr],
-                          status=data[:, -2].astype(np.int64), residual=data[:, -1],
-                          meta={"csv": str(out)})
+                          ref=data[:, 1 + nx + nu:k], status=data[:, k].astype(np.int64),
+                          residual=data[:, k + 1], meta={"csv": str(out)}, solution=solution)
 
     def timing(self, settings: RunSettings, work: Path, repeat: int = 3) -> np.ndarray:
         """Wall time (ns) of every update over `repeat` closed loops."""

@@ -61,3 +61,43 @@ def verification_table(problem: Problem, scenarios: list[str], horizons: list[in
         "MSE over all samples from t = 0 (angles wrapped), of the C run. *tracked*: the residual "
         "monitor never exceeded its bound.", "",
         f"Machine: {machine()}.", "", head, sep, *rows, ""])
+
+
+def oracle_table(problem: Problem, scenarios: list[str], horizons: list[int], preset: str | None,
+                 root: Path, command: str, bounds: str = "barrier", progress=None) -> str:
+    """Oracle MSE against the generated solver's MSE and suboptimality, scenarios x horizons,
+    from each scenario's x0."""
+    labels = [lab for lab, *_ in problem.tracking]
+    rows = []
+    cases = [(sc, N) for sc in scenarios for N in horizons]
+    for k, (sc, N) in enumerate(cases):
+        r = verify(problem.replace(N=N), sc, preset, root=root, oracle=bounds)
+        sub = r["suboptimality"]
+        rows.append("| " + " | ".join([
+            sc, str(N),
+            *[_fmt(r["oracle_mse"][lab]) for lab in labels],
+            *[_fmt(r["mse"][lab]) for lab in labels],
+            *[_fmt(r["mse"][lab] / r["oracle_mse"][lab]) for lab in labels[:2]],
+            "yes" if r["tracked"] else "**no**",
+            _fmt(sub["mean"]), _fmt(sub["median"]), _fmt(sub["p95"]), _fmt(sub["max"]),
+            _fmt(r["max_residual"]), _fmt(r["max_bound_violation"]),
+            f"{1e3 * r['oracle_time_per_solve']['median_s']:.2f}"]) + " |")
+        if progress:
+            progress(k + 1, len(cases))
+    head = ("| scenario | N | " + " | ".join(f"oracle MSE {lab}" for lab in labels) + " | "
+            + " | ".join(f"solver MSE {lab}" for lab in labels) + " | "
+            + " | ".join(f"MSE ratio {lab}" for lab in labels[:2])
+            + " | tracked | subopt mean | subopt median | subopt p95 | subopt max | max ‖F‖ "
+              "| bound violation | IPOPT ms/solve |")
+    sep = "|" + "---|" * (head.count("|") - 1)
+    return "\n".join([
+        f"# Solver against the exact-NMPC oracle: {problem.name} ({preset or 'default'} preset)",
+        "", f"Produced by `{command}` (nmpc-codegen {__version__}).", "",
+        f"Oracle: the same discretized OCP (same prediction, costs and horizon) solved to "
+        f"convergence by IPOPT at every sample, warm-started by the shifted previous solution, "
+        f"input bounds as {'the solver barrier (gamma at its final value)' if bounds == 'barrier' else 'hard bounds'}. "
+        "Solver: the generated C in closed loop. MSE over all samples from t = 0, angles "
+        "wrapped; ratio = solver / oracle. Suboptimality: (J(U_k) - J*_k) / |J*_k| of the "
+        "solver's input sequence at every sample of its own run, J*_k by IPOPT from the same "
+        "state and time. IPOPT time: median wall time per solve in the oracle's closed loop.", "",
+        f"Machine: {machine()}.", "", head, sep, *rows, ""])

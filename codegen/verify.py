@@ -84,9 +84,10 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
            duration: float | None = None, x0=None, tolerance: float = DEFAULT_TOLERANCE,
            root: Path | None = None, solver: str = "cgmres", progress=None,
            plant_overrides: dict | None = None, disturbance: dict | None = None,
-           options: dict | None = None) -> dict:
+           options: dict | None = None, oracle: str | None = None) -> dict:
     """Run both implementations on one scenario; the report (see `passed`). `options`
-    overrides solver settings of the preset."""
+    overrides solver settings of the preset. oracle="barrier"|"hard" adds the oracle's
+    closed loop and the suboptimality of the C run against it."""
     root = Path(root or cache_dir())
     generated = generated_for(problem, scenario, preset, root, solver, **(options or {}))
     pr = generated.problem
@@ -96,7 +97,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
     h, work = _harness(generated, settings, root)
     py = simulate(pr, generated.controller(), settings, generated.ocp, progress=progress,
                   record_solution=True)
-    c = h.closed_loop(settings, work)
+    c = h.closed_loop(settings, work, record_solution=oracle is not None)
     replayed = h.replay(settings, py.replay_trace(), work)
     n = pr.N * pr.nu
     step_dev = max_rel_dev(replayed[:, 3:3 + n], py.solution[:, :n])
@@ -111,6 +112,11 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
     if closed_loop_checked and not max(state_dev, input_dev) <= tolerance:
         failures.append(f"closed loop: states deviate by {state_dev:.3g}, inputs by "
                         f"{input_dev:.3g} relative (> {tolerance:g})")
+    extra, runs = {}, {"C": c, "Python": py}
+    if oracle is not None:
+        from .oracle import quality
+        extra = quality(generated, settings, c, oracle, progress)
+        runs["IPOPT"] = extra.pop("_oracle_run")
     return {
         "problem": pr.name, "solver": solver, "preset": generated.preset,
         "scenario": settings.scenario, "horizon": pr.N, "duration": settings.duration,
@@ -120,6 +126,6 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         "closed_loop_checked": closed_loop_checked, "tolerance": tolerance,
         **c_summary, "python": py_summary,
         "passed": not failures, "failures": failures,
-        "generated": str(generated.path), "c_csv": c.meta.get("csv"),
-        "_runs": {"C": c, "Python": py},
+        "generated": str(generated.path), "c_csv": c.meta.get("csv"), **extra,
+        "_runs": runs,
     }

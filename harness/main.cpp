@@ -9,7 +9,8 @@
 //
 // Keys: mode closed_loop|replay|timing, dt, steps, substeps, x0, plant_params, disturbance,
 //       params, weights (controller overrides), output (CSV path), trace (replay input),
-//       repeat (timing: closed loops to run; the output gets one line per update, in ns).
+//       repeat (timing: closed loops to run; the output gets one line per update, in ns),
+//       solution 1 (closed loop: append the whole input sequence U of every sample).
 #include <Eigen/Dense>
 
 #include <chrono>
@@ -198,7 +199,12 @@ int closed_loop(const Config &cfg) {
     for (const char *name : adapter::STATE_NAMES) std::fprintf(out, ",%s", name);
     for (const char *name : adapter::INPUT_NAMES) std::fprintf(out, ",%s", name);
     for (const char *name : adapter::REF_NAMES) std::fprintf(out, ",ref_%s", name);
-    std::fputs(",status,residual\n", out);
+    std::fputs(",status,residual", out);
+    const bool solution = cfg.has("solution") && cfg.number("solution") != 0.0;
+    std::vector<double> U(adapter::NSOL), Udot(adapter::NSOL);
+    if (solution)
+        for (int i = 0; i < adapter::NSOL; ++i) std::fprintf(out, ",U%d", i);
+    std::fputc('\n', out);
     run_loop(cfg, ctl, [&](int, double t, const StateVec &x, const double *u, int status,
                            long long) {
         double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
@@ -209,6 +215,10 @@ int closed_loop(const Config &cfg) {
         row.insert(row.end(), ref, ref + NREF);
         row.push_back(status);
         row.push_back(ctl.residual_norm());
+        if (solution) {
+            ctl.get_solution(U.data(), Udot.data());
+            row.insert(row.end(), U.begin(), U.end());
+        }
         write_row(out, row);
     });
     std::fclose(out);

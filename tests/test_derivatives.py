@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from codegen.solvers import cgmres
-from codegen.solvers.vec import unwrap
+from codegen.vec import unwrap
 from codegen.symbolic import OcpFunctions
 
 M = {"Mu": 283.6, "Mv": 593.2, "Mr": 29.0, "Xu": 26.9, "Yv": 35.8, "Nr": 3.5, "Du": 241.3,

@@ -28,8 +28,9 @@ import numpy as np
 from .. import __version__, emit
 from ..dsl import Problem
 from ..errors import ProblemError, UsageError
+from ..horizon import StageReference
 from ..symbolic import OcpFunctions
-from .vec import dot, norm, unwrap_stages
+from ..vec import dot, norm
 
 # Status flags (bit mask), identical in the generated C.
 OK = 0
@@ -107,6 +108,17 @@ class CGMRESOptions:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def gamma_final(self) -> float:
+        gamma = self.gamma_init
+        for _ in range(self.gamma_levels - 1):
+            gamma = gamma * self.gamma_factor
+        return gamma
+
+    def oracle_settings(self) -> dict:
+        """What defines the OCP this solver approximates, beyond the problem (for the oracle)."""
+        return {"gamma": self.gamma_final, "horizon_alpha": self.horizon_alpha}
+
 
 PRESETS = {
     # Algorithm 6 with the settings of section 6.2.4.
@@ -150,12 +162,9 @@ class CGMRESController:
         self.n = self.N * self.nu
         self._F0 = self.ocp.residual
         self.runtime_reference = problem.reference_mode == "runtime"
-        self._ref_map = None
-        if not self.runtime_reference:
-            if reference is None:
-                raise UsageError("a compiled-reference controller needs its scenario reference")
-            self._ref_map = reference.map(self.N + 1)
-        self.angles = [k for k, r in enumerate(problem.reference_specs) if r.angle]
+        if not self.runtime_reference and reference is None:
+            raise UsageError("a compiled-reference controller needs its scenario reference")
+        self.horizon = StageReference(problem, options.horizon_alpha, reference)
         lo = np.array([i.lower for i in problem.input_specs], dtype=float)
         hi = np.array([i.upper for i in problem.input_specs], dtype=float)
         self.lo, self.hi = np.tile(lo, self.N), np.tile(hi, self.N)
@@ -163,12 +172,9 @@ class CGMRESController:
         self.U0 = np.tile([i.initial for i in problem.input_specs], self.N).astype(float)
         self.params = problem.default_parameters()
         self.weights = problem.default_weights()
-        self.T_f = self.N * problem.prediction_step
         self.initialized = False
         self.U, self.Udot = self.U0.copy(), np.zeros(self.n)
         self.t_start = 0.0
-        self.anchor = None
-        self._ref_given = None
         self._G_prev = None
         self.residual_norm = math.nan
         self.linear_residual = math.nan
@@ -191,39 +197,10 @@ class CGMRESController:
 
     def set_reference(self, P: np.ndarray, Pdot: np.ndarray) -> None:
         """Runtime-reference mode: stage values p_0..p_N and rates at stage_times(t)."""
-        self._ref_given = (np.array(P, dtype=float).ravel(), np.array(Pdot, dtype=float).ravel())
-
-    # ---- horizon and reference ----------------------------------------------------------------
-    def horizon_step(self, t: float, t_start: float) -> tuple[float, float]:
-        """(dtau, d dtau/dt) at time t, the horizon growing from zero at t_start."""
-        a = self.opts.horizon_alpha
-        if a > 0.0:
-            e = math.exp(-a * (t - t_start))
-            return self.T_f * (1.0 - e) / self.N, self.T_f * a * e / self.N
-        return self.T_f / self.N, 0.0
+        self.horizon.set_given(P, Pdot)
 
     def stage_times(self, t: float) -> np.ndarray:
-        dtau, _ = self.horizon_step(t, self.t_start if self.initialized else t)
-        return np.array([t + float(i) * dtau for i in range(self.N + 1)])
-
-    def _reference(self, t: float):
-        """Stacked stage references P, their total rates Pdot, dtau, its rate, and the new
-        unwrapping anchor at t (committed by the caller only if everything is finite)."""
-        dtau, dtau_rate = self.horizon_step(t, self.t_start)
-        anchor = None
-        if self.runtime_reference:
-            P, pdot = (a.copy() for a in self._ref_given)
-        else:
-            times = np.array([t + float(i) * dtau for i in range(self.N + 1)])
-            p, pd = self._ref_map(times.reshape(1, -1))
-            P = np.array(p).T.ravel()
-            pdot = np.array(pd).T.ravel()
-            anchor = P[:self.nref].copy() if self.anchor is None else self.anchor.copy()
-            unwrap_stages(P, self.nref, self.angles, anchor)
-        scale = np.repeat(1.0 + np.arange(self.N + 1, dtype=float) * dtau_rate, self.nref)
-        Pdot = pdot * scale
-        finite = bool(np.all(np.isfinite(P)) and np.all(np.isfinite(Pdot)) and math.isfinite(dtau))
-        return finite, (P, Pdot, dtau, dtau_rate), anchor
+        return self.horizon.stage_times(t, self.t_start if self.initialized else t)
 
     # ---- residual -------------------------------------------------------------------------------
     def G(self, U, x, P, dtau, gamma) -> np.ndarray:
@@ -306,14 +283,13 @@ class CGMRESController:
         u_safe = U[:self.nu].copy()
         if not np.all(np.isfinite(x0)) or not math.isfinite(t0) or not self._settings_finite():
             return u_safe, NONFINITE_INPUT | NOT_INITIALIZED
-        if self.runtime_reference and self._ref_given is None:
+        if self.runtime_reference and self.horizon.given is None:
             return u_safe, NO_REFERENCE | NOT_INITIALIZED
-        self.anchor = None
-        finite, ref, anchor = self._reference(t0)
-        self._ref_given = None
+        self.horizon.commit(None)
+        finite, ref, anchor = self.horizon.evaluate(t0, t0)
         if not finite:
             return u_safe, NONFINITE_INPUT | NOT_INITIALIZED
-        self.anchor = anchor
+        self.horizon.commit(anchor)
         P, Pdot, dtau, dtau_rate = ref
         o = self.opts
         kdim = o.init_krylov_dim or self.n
@@ -405,15 +381,14 @@ class CGMRESController:
         h = t - self.t_prev
         if not h > 0.0:
             return u_prev, BAD_TIME
-        if self.runtime_reference and self._ref_given is None:
+        if self.runtime_reference and self.horizon.given is None:
             return u_prev, NO_REFERENCE
-        finite, ref, anchor = self._reference(t)
-        self._ref_given = None
+        finite, ref, anchor = self.horizon.evaluate(t, self.t_start)
         if not finite:
             return u_prev, NONFINITE_INPUT
         xdot = (x - self.x_prev) / h
         status = self.continuation_step(h, xdot)
-        self.anchor = anchor
+        self.horizon.commit(anchor)
         P, Pdot, dtau, dtau_rate = ref
         self.x_prev, self.t_prev = x, t
         self.P_prev, self.Pdot_prev, self.dtau_prev, self.dtau_rate_prev = P, Pdot, dtau, dtau_rate
@@ -457,9 +432,7 @@ def _context(problem: Problem, options: CGMRESOptions, preset: str) -> dict:
         offsets.append({"name": w.name, "offset": off, "size": len(w.default),
                         "default": list(w.default)})
         off += len(w.default)
-    gamma_final = options.gamma_init
-    for _ in range(options.gamma_levels - 1):
-        gamma_final = gamma_final * options.gamma_factor
+    gamma_final = options.gamma_final
     return {
         "p": problem.name, "P": problem.name.upper(), "version": __version__,
         "nx": problem.nx, "nu": problem.nu, "N": problem.N, "nref": problem.nref,
