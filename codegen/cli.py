@@ -132,10 +132,15 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print one JSON object")
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
-    r.add_argument("kind", choices=["verification", "oracle"],
+    r.add_argument("kind", choices=["verification", "oracle", "variants"],
                    help="verification: C vs Python and tracking, scenarios x horizons, from the "
                         "scenario's x0 and from the reference; oracle: the C solver against "
-                        "IPOPT on the same OCP (MSE, suboptimality)")
+                        "IPOPT on the same OCP (MSE, suboptimality); variants: the C/GMRES "
+                        "variants against the oracle (MSE ratio, residual, instructions)")
+    r.add_argument("--variants", default=None, metavar="A,B",
+                   help="variants to compare (default: all of codegen.solvers.cgmres.VARIANTS)")
+    r.add_argument("--offsets", default=None, metavar="V,..;V,..",
+                   help="variants: also start from x_d(0) + each offset (';'-separated)")
     r.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
                    help="input bounds of the oracle")
     _problem_args(r)
@@ -312,7 +317,7 @@ def cmd_verify(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .reports import oracle_table, verification_table
+    from .reports import oracle_table, variants_table, verification_table
     problem = _load(args)
     scenarios = args.scenarios.split(",") if args.scenarios else list(problem.scenarios)
     for sc in scenarios:
@@ -324,7 +329,24 @@ def cmd_report(args) -> int:
     command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
         else f"nmpc-codegen report {args.kind} {args.problem}"
     progress = Progress(f"report {args.kind}")
-    if args.kind == "oracle":
+    if args.kind == "variants":
+        from .solvers.cgmres import VARIANTS
+        names = args.variants.split(",") if args.variants else list(VARIANTS)
+        for name in names:
+            if name not in VARIANTS:
+                raise UsageError(f"unknown variant {name!r}; known: " + ", ".join(VARIANTS))
+        try:
+            offsets = [[float(v) for v in part.split(",")]
+                       for part in args.offsets.split(";")] if args.offsets else []
+        except ValueError:
+            raise UsageError(f"--offsets {args.offsets!r}: numbers separated by ',' and ';'") \
+                from None
+        for o in offsets:
+            if len(o) != problem.nx:
+                raise UsageError(f"--offsets: each offset needs {problem.nx} values, got {o}")
+        text = variants_table(problem, names, scenarios, horizons, _root(args), command,
+                              offsets, progress)
+    elif args.kind == "oracle":
         text = oracle_table(problem, scenarios, horizons, args.preset, _root(args), command,
                             args.bounds, progress)
     else:

@@ -87,10 +87,10 @@ class Trajectory:
     status: np.ndarray     # (K+1,) bit mask
     residual: np.ndarray   # (K+1,) ||G|| of the returned solution
     meta: dict = field(default_factory=dict)
-    solution: np.ndarray | None = None  # (K+1, 2 n): the solver state (U, Udot) after sample k
+    solution: np.ndarray | None = None  # (K+1, ...): the solver state after sample k, U first
 
     def replay_trace(self) -> np.ndarray:
-        """Rows t_k, x_k, U_k, Udot_k: the input of the step-by-step replay check."""
+        """Rows t_k, x_k, state_k (U_k first): the input of the step-by-step replay check."""
         if self.solution is None:
             raise ValueError("this run did not record the solver state")
         return np.hstack([self.t[:, None], self.x, self.solution])
@@ -168,7 +168,8 @@ def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFuncti
         X[k], Uo[k], ST[k], RES[k] = x, u, status, controller.residual_norm
         REF[k] = record_ref(t)[0]
         if SOL is not None:
-            SOL.append(np.concatenate(controller.get_solution()))
+            SOL.append(controller.get_state() if hasattr(controller, "get_state")
+                       else np.concatenate(controller.get_solution()))
         if progress is not None:
             progress(k + 1, K)
     return Trajectory(T, X, Uo, REF, ST, RES,

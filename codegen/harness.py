@@ -40,14 +40,18 @@ class Harness:
                              check=True).stdout
         return {k: int(v) for k, v in (line.split() for line in out.splitlines())}
 
-    def _run(self, config: dict, work: Path) -> None:
-        cfg = work / "run.cfg"
+    @staticmethod
+    def _write_config(config: dict, path: Path) -> None:
         lines = []
         for key, value in config.items():
             if isinstance(value, (list, tuple, np.ndarray)):
                 value = " ".join(emit.c_double(v) for v in np.ravel(value))
             lines.append(f"{key} {value}")
-        cfg.write_text("\n".join(lines) + "\n")
+        path.write_text("\n".join(lines) + "\n")
+
+    def _run(self, config: dict, work: Path) -> None:
+        cfg = work / "run.cfg"
+        self._write_config(config, cfg)
         proc = subprocess.run([str(self.executable), str(cfg)], capture_output=True, text=True)
         if proc.returncode != 0:
             raise BuildError(f"harness run failed: {proc.stderr.strip() or proc.returncode}")
@@ -93,11 +97,11 @@ class Harness:
 
     def replay(self, settings: RunSettings, trace: np.ndarray, work: Path, params=None,
                weights=None) -> np.ndarray:
-        """Replay a Python trace (rows t, x, U, Udot); rows k, status, residual, U, Udot."""
+        """Replay a Python trace (rows t, x, solver state); rows k, status, residual, state."""
         path = work / "trace.txt"
-        n = self.generated.problem.N * self.generated.problem.nu
+        nx = self.generated.problem.nx
         with open(path, "w") as f:
-            f.write(f"{trace.shape[0]} {n} {self.generated.problem.nx}\n")
+            f.write(f"{trace.shape[0]} {trace.shape[1] - 1 - nx} {nx}\n")
             for row in trace:
                 f.write(" ".join(repr(float(v)) for v in row) + "\n")
         out = work / "replay.csv"

@@ -101,3 +101,115 @@ def oracle_table(problem: Problem, scenarios: list[str], horizons: list[int], pr
         "solver's input sequence at every sample of its own run, J*_k by IPOPT from the same "
         "state and time. IPOPT time: median wall time per solve in the oracle's closed loop.", "",
         f"Machine: {machine()}.", "", head, sep, *rows, ""])
+
+
+def variants_table(problem: Problem, variants: list[str], scenarios: list[str],
+                   horizons: list[int], root: Path, command: str, offsets=(),
+                   progress=None) -> str:
+    """Solver variants (codegen.solvers.cgmres.VARIANTS) against the oracle on scenarios x
+    horizons from each scenario's x0, and from x_d(0) + each offset (the margin)."""
+    import numpy as np
+
+    from .bench import instructions_per_update
+    from .closed_loop import RunSettings, reference_state, simulate
+    from .harness import build_harness
+    from .metrics import tracking_mse
+    from .oracle import controller_for
+    from .solvers.cgmres import VARIANTS
+    from .verify import generated_for, run_c, run_summary
+
+    labels = [lab for lab, *_ in problem.tracking][:2]
+    starts = [("x0", None)] + [(f"x_d(0)+o{k + 1}", np.asarray(o, float))
+                               for k, o in enumerate(offsets)]
+    cases = [(sc, N) for sc in scenarios for N in horizons]
+    oracle_mse = {}
+    results = {}  # (variant, sc, N, start) -> summary with ratios
+    instructions = {}
+    total = len(variants) * len(cases) * len(starts)
+    done = 0
+    for sc, N in cases:
+        pr = problem.replace(N=N)
+        for start, offset in starts:
+            x0 = None if offset is None else reference_state(pr, pr.scenario(sc), 0.0) + offset
+            base = generated_for(pr, sc, "dissertation", root)
+            settings = RunSettings.from_scenario(pr, base.scenario, x0=x0)
+            oracle_mse[(sc, N, start)] = tracking_mse(pr, simulate(
+                pr, controller_for(base, "barrier"), settings, base.ocp))
+            for name in variants:
+                preset, overrides, _ = VARIANTS[name]
+                gen = generated_for(pr, sc, preset, root, **overrides)
+                run = run_c(gen, settings, root)
+                summary = run_summary(pr, run)
+                summary["ratio"] = {lab: summary["mse"][lab] / oracle_mse[(sc, N, start)][lab]
+                                    for lab in labels}
+                summary["min_distance"] = min(summary["min_bound_distance"].values())
+                summary["evals"] = gen.options.evals_per_update
+                results[(name, sc, N, start)] = summary
+                if (name, N) not in instructions and sc == scenarios[0] and start == "x0":
+                    h = build_harness(gen, root)
+                    instructions[(name, N)] = instructions_per_update(
+                        h, settings, root / "callgrind" / f"{name}-N{N}")
+                done += 1
+                if progress:
+                    progress(done, total)
+
+    def ok(s):
+        return s["tracked"] and all(r <= 1.25 for r in s["ratio"].values())
+
+    lines = [f"# C/GMRES variants against the exact-NMPC oracle: {problem.name}", "",
+             f"Produced by `{command}` (nmpc-codegen {__version__}).", "",
+             "Each variant is generated C (`codegen.solvers.cgmres.VARIANTS`: a preset plus "
+             "option overrides) run in closed loop by the harness, 40 s from each scenario's "
+             "x0, bounds 500. *Within 1.25x*: the run tracked (residual monitor never fired) "
+             "and its MSE of " + " and of ".join(labels) + " is at most 1.25 times the oracle's "
+             "(IPOPT on the same OCP, barrier bounds, from the same start). Worst ‖F‖: the "
+             "largest monitored residual over the run (primal-dual form: the norm of both "
+             "blocks). Bound distance: the smallest distance of an applied input to its bound. "
+             "Instructions: valgrind --tool=callgrind inside <prefix>_update, per update, "
+             "circle, gcc -O2 -ffp-contract=off.", "", f"Machine: {machine()}.", "",
+             "## Summary, from each scenario's x0", "",
+             "| variant | residual evals / update | within 1.25x | worst MSE ratio | worst ‖F‖ "
+             "| worst bound distance | " + " | ".join(f"instructions N={N}" for N in horizons)
+             + " | vs literal (N=" + str(horizons[len(horizons) // 2]) + ") | what |",
+             "|" + "---|" * (8 + len(horizons))]
+    mid = horizons[len(horizons) // 2]
+    for name in variants:
+        rows = [results[(name, sc, N, "x0")] for sc, N in cases]
+        worst_ratio = max(max(s["ratio"].values()) for s in rows)
+        lit = instructions.get(("literal", mid))
+        rel = f"{instructions[(name, mid)] / lit:.2f}x" if lit else "-"
+        lines.append("| " + " | ".join([
+            f"`{name}`", str(rows[0]["evals"]), f"{sum(ok(s) for s in rows)}/{len(rows)}",
+            _fmt(worst_ratio), _fmt(max(s["max_residual"] for s in rows)),
+            _fmt(min(s["min_distance"] for s in rows)),
+            *[f"{instructions[(name, N)]:,.0f}" for N in horizons], rel,
+            VARIANTS[name][2]]) + " |")
+    lines += ["", "## Per case: MSE ratio to the oracle (max over " + ", ".join(labels)
+              + "), from each scenario's x0", "",
+              "| case | oracle MSE " + " / ".join(labels) + " | "
+              + " | ".join(f"`{n}`" for n in variants) + " |",
+              "|" + "---|" * (2 + len(variants))]
+    for sc, N in cases:
+        om = oracle_mse[(sc, N, "x0")]
+        cells = []
+        for name in variants:
+            s = results[(name, sc, N, "x0")]
+            text = _fmt(max(s["ratio"].values()))
+            cells.append(text if ok(s) else f"**{text}**" + ("" if s["tracked"] else " (lost)"))
+        lines.append(f"| {sc} N={N} | " + " / ".join(_fmt(om[lab]) for lab in labels)
+                     + " | " + " | ".join(cells) + " |")
+    if len(starts) > 1:
+        lines += ["", "## Margin: from other initial states", "",
+                  "Offsets added to x_d(0) of each scenario: " + "; ".join(
+                      f"o{k + 1} = {list(map(float, o))}" for k, o in enumerate(offsets))
+                  + ". Cases within 1.25x of the oracle from the same start.", "",
+                  "| variant | " + " | ".join(s for s, _ in starts)
+                  + " | all | worst MSE ratio, all starts |",
+                  "|" + "---|" * (3 + len(starts))]
+        for name in variants:
+            per = [sum(ok(results[(name, sc, N, st)]) for sc, N in cases) for st, _ in starts]
+            worst = max(max(results[(name, sc, N, st)]["ratio"].values())
+                        for sc, N in cases for st, _ in starts)
+            lines.append(f"| `{name}` | " + " | ".join(f"{p}/{len(cases)}" for p in per)
+                         + f" | {sum(per)}/{len(cases) * len(starts)} | {_fmt(worst)} |")
+    return "\n".join(lines + [""])

@@ -101,7 +101,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
     replayed = h.replay(settings, py.replay_trace(), work)
     n = pr.N * pr.nu
     step_dev = max_rel_dev(replayed[:, 3:3 + n], py.solution[:, :n])
-    step_rate_dev = max_rel_dev(replayed[:, 3 + n:3 + 2 * n], py.solution[:, n:])
+    step_rate_dev = max_rel_dev(replayed[:, 3 + n:], py.solution[:, n:])
     state_dev = max_rel_dev(c.x, py.x)
     input_dev = max_rel_dev(c.u, py.u)
     c_summary, py_summary = run_summary(pr, c), run_summary(pr, py)

@@ -241,26 +241,26 @@ int timing(const Config &cfg) {
 }
 
 // Step-by-step replay: the Python closed loop's measured states, and before each update its
-// solution (U, Udot), so that every step is compared from identical inputs.
+// solver state (U, Udot, ...), so that every step is compared from identical inputs.
 int replay(const Config &cfg) {
     const double dt = cfg.number("dt");
     std::ifstream trace(cfg.text("trace"));
     if (!trace) throw std::runtime_error("cannot read trace " + cfg.text("trace"));
-    int samples = 0, nsol = 0, nx = 0;
-    trace >> samples >> nsol >> nx;
-    if (nsol != adapter::NSOL || nx != NX) throw std::runtime_error("trace: dimension mismatch");
+    int samples = 0, nstate = 0, nx = 0;
+    trace >> samples >> nstate >> nx;
+    if (nstate != adapter::NSTATE || nx != NX)
+        throw std::runtime_error("trace: dimension mismatch");
     static adapter::Controller ctl;
     configure(ctl, cfg);
     ReferenceSignal supply;
     FILE *out = open_output(cfg);
-    std::vector<double> U(nsol), Udot(nsol), Ucur(nsol), Udcur(nsol);
+    std::vector<double> state(nstate), current(nstate);
     double x[NX], u[NU];
     for (int k = 0; k < samples; ++k) {
         double t;
         trace >> t;
         for (double &v : x) trace >> v;
-        for (double &v : U) trace >> v;
-        for (double &v : Udot) trace >> v;
+        for (double &v : state) trace >> v;
         if (!trace) throw std::runtime_error("trace: truncated at sample " + std::to_string(k));
         if (t != static_cast<double>(k) * dt) throw std::runtime_error("trace: unexpected time");
         supply_reference(ctl, supply, t);
@@ -270,14 +270,13 @@ int replay(const Config &cfg) {
         } else {
             status = ctl.update(t, x, u);
         }
-        ctl.get_solution(Ucur.data(), Udcur.data());
+        ctl.get_state(current.data());
         std::vector<double> row{static_cast<double>(k), static_cast<double>(status),
                                 ctl.residual_norm()};
-        row.insert(row.end(), Ucur.begin(), Ucur.end());
-        row.insert(row.end(), Udcur.begin(), Udcur.end());
+        row.insert(row.end(), current.begin(), current.end());
         write_row(out, row);
-        // The next step starts from the Python solution of this sample.
-        if (ctl.set_solution(U.data(), Udot.data()) != 0)
+        // The next step starts from the Python solver state of this sample.
+        if (ctl.set_state(state.data()) != 0)
             throw std::runtime_error("replay: solution refused at sample " + std::to_string(k));
     }
     std::fclose(out);

@@ -89,8 +89,14 @@ def test_full_gmres_solves_the_newton_system(falcon):
     G0 = ctl.G(U, x, P, 0.1, gamma)
     J = np.column_stack([(ctl.G(U + d * e, x, P, 0.1, gamma) - G0) / d for e in np.eye(n)])
     b = rng.normal(size=n)
-    y, res = ctl._gmres(U, x, P, 0.1, gamma, G0, b, np.zeros(n), n)
+    y, res = ctl._gmres(ctl._barrier_operator(U, x, P, 0.1, gamma, G0), b, np.zeros(n), n)
     np.testing.assert_allclose(J @ y, b, rtol=1e-6, atol=1e-6 * np.abs(b).max())
+    # Right-preconditioned, on the smooth operator (F0 differenced, barrier curvature exact).
+    F0 = ctl.F0(U, x, P, 0.1)
+    Sigma = ctl.barrier_curvature(U, gamma)
+    M = np.abs(np.diag(J)) + 1.0
+    y2, _ = ctl._gmres(ctl._smooth_operator(U, x, P, 0.1, F0, Sigma), b, np.zeros(n), n, M)
+    np.testing.assert_allclose(J @ y2, b, rtol=1e-4, atol=1e-4 * np.abs(b).max())
 
 
 def test_reference_is_continuous_and_consistent(falcon):

@@ -57,14 +57,19 @@ class CGMRESOptions:
     gamma_init: float = 1e2             # barrier weight of the first initialization solve
     gamma_factor: float = 0.1           # gamma_{l+1} = gamma_factor * gamma_l
     gamma_levels: int = 6               # l_max: solves at init; gamma stays at the last value
-    init_newton_iters: int = 10         # Newton iterations per gamma level at init
+    init_newton_iters: int = 20         # Newton iterations per gamma level at init (at most)
     init_krylov_dim: int = 0            # GMRES dimension of each Newton step (0: N * nu)
     init_gmres_restarts: int = 1        # GMRES cycles per Newton step
-    init_line_search: int = 8           # step halvings per Newton step at most
+    init_line_search: int = 8           # step halvings per Newton step at most (Armijo on J_b)
     horizon_alpha: float = 0.0          # T(t) = T_f (1 - exp(-alpha t)); 0: T = T_f always
     fraction_to_boundary: float = 0.995
     residual_bound: float = 1e3         # ||G|| above this reports DIVERGED (tracking lost)
-    warm_start: bool = True             # GMRES starts from the previous Udot
+    warm_start: bool = True             # predictor GMRES starts from the previous Udot
+    formulation: str = "barrier"        # bounds: "barrier" (primal) or "primal_dual" (condensed)
+    preconditioner: str = "none"        # "none" or "diagonal" (frozen diag F0_U + current Sigma)
+    corrector_k: int = 0                # GMRES iterations of the Newton corrector (0: none)
+    corrector_steps: int = 1            # Newton corrector steps per update
+    mu_floor: float = 0.005             # primal-dual: mu never drops below mu_floor * mu_old
 
     def validated(self, problem: Problem) -> "CGMRESOptions":
         def positive(name, integer=False, allow_zero=False):
@@ -82,6 +87,16 @@ class CGMRESOptions:
         for name in ("init_newton_iters", "init_krylov_dim", "init_line_search"):
             positive(name, integer=True, allow_zero=True)
         positive("horizon_alpha", allow_zero=True)
+        positive("corrector_k", integer=True, allow_zero=True)
+        positive("corrector_steps", integer=True)
+        if self.formulation not in ("barrier", "primal_dual"):
+            raise ProblemError(f"solver option formulation = {self.formulation!r}: choose "
+                               "'barrier' or 'primal_dual'")
+        if self.preconditioner not in ("none", "diagonal"):
+            raise ProblemError(f"solver option preconditioner = {self.preconditioner!r}: "
+                               "choose 'none' or 'diagonal'")
+        if not 0 < self.mu_floor < 1:
+            raise ProblemError(f"solver option mu_floor = {self.mu_floor}: must be in (0, 1)")
         if not 0 < self.gamma_factor <= 1:
             raise ProblemError(f"solver option gamma_factor = {self.gamma_factor}: must be in "
                                "(0, 1]")
@@ -89,10 +104,10 @@ class CGMRESOptions:
             raise ProblemError("solver option fraction_to_boundary = "
                                f"{self.fraction_to_boundary}: must be in (0, 1)")
         n = problem.N * problem.nu
-        if self.k_max > n or self.init_krylov_dim > n:
-            raise ProblemError(f"solver option k_max = {self.k_max} / init_krylov_dim = "
-                               f"{self.init_krylov_dim}: at most N * nu = {n} (the number of "
-                               "unknowns)")
+        for name in ("k_max", "init_krylov_dim", "corrector_k"):
+            if getattr(self, name) > n:
+                raise ProblemError(f"solver option {name} = {getattr(self, name)}: at most "
+                                   f"N * nu = {n} (the number of unknowns)")
         for inp in problem.input_specs:
             width = inp.upper - inp.lower
             if math.isfinite(width) and self.fd_step > 1e-3 * width:
@@ -115,6 +130,13 @@ class CGMRESOptions:
             gamma = gamma * self.gamma_factor
         return gamma
 
+    @property
+    def evals_per_update(self) -> int:
+        """Residual evaluations per update: the shifted point, the warm-start product, the
+        predictor's Krylov products, the correctors, and the monitor at the new point."""
+        corr = self.corrector_steps * (1 + self.corrector_k) if self.corrector_k else 0
+        return 1 + (1 if self.warm_start else 0) + self.k_max + corr + 1
+
     def oracle_settings(self) -> dict:
         """What defines the OCP this solver approximates, beyond the problem (for the oracle)."""
         return {"gamma": self.gamma_final, "horizon_alpha": self.horizon_alpha}
@@ -123,8 +145,34 @@ class CGMRESOptions:
 PRESETS = {
     # Algorithm 6 with the settings of section 6.2.4.
     "dissertation": CGMRESOptions(),
+    # Condensed primal-dual bounds, frozen diagonal preconditioner, predictor GMRES(3) from
+    # zero and one Newton corrector GMRES(5) per sample (docs/robust_cgmres.md).
+    "robust": CGMRESOptions(formulation="primal_dual", preconditioner="diagonal", k_max=3,
+                            warm_start=False, corrector_k=5, corrector_steps=1),
 }
-DEFAULT_PRESET = "dissertation"
+DEFAULT_PRESET = "robust"
+
+# Variants compared by `nmpc-codegen report variants` (docs/robust_cgmres.md): name ->
+# (preset, option overrides, what it is).
+VARIANTS = {
+    "literal": ("dissertation", {}, "Algorithm 6 as published (primal barrier, GMRES(4) "
+                                    "warm-started, no corrector)"),
+    "robust": ("robust", {}, "the default: primal-dual condensed, diagonal preconditioner, "
+                             "predictor GMRES(3) from zero, corrector GMRES(5)"),
+    "note": ("robust", {"k_max": 4}, "the research note's configuration: robust with "
+                                     "predictor GMRES(4)"),
+    "robust-c4": ("robust", {"corrector_k": 4}, "robust with corrector GMRES(4)"),
+    "robust-2c3": ("robust", {"k_max": 4, "corrector_k": 3, "corrector_steps": 2},
+                   "predictor GMRES(4), two corrector steps of GMRES(3)"),
+    "robust-warm": ("robust", {"warm_start": True},
+                    "robust with the predictor warm-started by the previous Udot"),
+    "no-preconditioner": ("robust", {"preconditioner": "none"},
+                          "robust without the preconditioner"),
+    "no-corrector": ("robust", {"corrector_k": 0, "k_max": 9},
+                     "robust without the corrector, predictor GMRES(9)"),
+    "primal-robust": ("robust", {"formulation": "barrier"},
+                      "primal barrier with the preconditioner and the corrector"),
+}
 
 
 def options_for(problem: Problem, preset: str | None = None, **overrides) -> CGMRESOptions:
@@ -150,6 +198,10 @@ class Status:
         return [name for bit, name in STATUS_NAMES.items() if code & bit] or ["ok"]
 
 
+# Bound kinds of an input (generated C: the same codes).
+NONE, LOWER, UPPER, BOTH = 0, 1, 2, 3
+
+
 class CGMRESController:
     """Python reference of the generated C solver (same algorithm, same operation order)."""
 
@@ -161,6 +213,7 @@ class CGMRESController:
         self.N, self.nx, self.nu, self.nref = problem.N, problem.nx, problem.nu, problem.nref
         self.n = self.N * self.nu
         self._F0 = self.ocp.residual
+        self._cost = self.ocp.cost
         self.runtime_reference = problem.reference_mode == "runtime"
         if not self.runtime_reference and reference is None:
             raise UsageError("a compiled-reference controller needs its scenario reference")
@@ -168,14 +221,21 @@ class CGMRESController:
         lo = np.array([i.lower for i in problem.input_specs], dtype=float)
         hi = np.array([i.upper for i in problem.input_specs], dtype=float)
         self.lo, self.hi = np.tile(lo, self.N), np.tile(hi, self.N)
+        kinds = [bound_kind(i) for i in problem.input_specs]
+        self.kind = np.tile(kinds, self.N)
         self.margin = 2.0 * options.fd_step
+        self.pd = options.formulation == "primal_dual"
+        self.precond = options.preconditioner == "diagonal"
         self.U0 = np.tile([i.initial for i in problem.input_specs], self.N).astype(float)
         self.params = problem.default_parameters()
         self.weights = problem.default_weights()
         self.initialized = False
         self.U, self.Udot = self.U0.copy(), np.zeros(self.n)
+        self.mu = np.zeros(self.n)
+        self.D = np.zeros(self.n)
+        self.D_floor = 0.0
         self.t_start = 0.0
-        self._G_prev = None
+        self._F0_prev = None
         self.residual_norm = math.nan
         self.linear_residual = math.nan
 
@@ -192,7 +252,7 @@ class CGMRESController:
         if not math.isfinite(value):
             return NONFINITE_INPUT
         array[index] = value
-        self._G_prev = None  # the cached residual is stale
+        self._F0_prev = None  # the cached residual is stale
         return OK
 
     def set_reference(self, P: np.ndarray, Pdot: np.ndarray) -> None:
@@ -202,10 +262,58 @@ class CGMRESController:
     def stage_times(self, t: float) -> np.ndarray:
         return self.horizon.stage_times(t, self.t_start if self.initialized else t)
 
-    # ---- residual -------------------------------------------------------------------------------
+    # ---- residuals ----------------------------------------------------------------------------
+    def F0(self, U, x, P, dtau) -> np.ndarray:
+        return np.array(self._F0(U, x, P, dtau, self.params, self.weights)).ravel()
+
+    def barrier_gradient(self, U, gamma) -> np.ndarray:
+        return gamma * (1.0 / (self.hi - U) - 1.0 / (U - self.lo))
+
     def G(self, U, x, P, dtau, gamma) -> np.ndarray:
-        F0 = np.array(self._F0(U, x, P, dtau, self.params, self.weights)).ravel()
-        return F0 + gamma * (1.0 / (self.hi - U) - 1.0 / (U - self.lo))
+        """The primal residual F0 + gamma * barrier gradient (Algorithm 6's F)."""
+        return self.F0(U, x, P, dtau) + self.barrier_gradient(U, gamma)
+
+    def bound_terms(self, U):
+        """w(U) (product of the distances to the finite bounds), w'(U), w''(U)."""
+        k, lo, hi = self.kind, self.lo, self.hi
+        with np.errstate(invalid="ignore"):
+            w = np.select([k == BOTH, k == LOWER, k == UPPER],
+                          [(U - lo) * (hi - U), U - lo, hi - U], 1.0)
+            dw = np.select([k == BOTH, k == LOWER, k == UPPER],
+                           [(hi - U) - (U - lo), np.ones(self.n), -np.ones(self.n)], 0.0)
+        ddw = np.where(k == BOTH, -2.0, 0.0)
+        return w, dw, ddw
+
+    def pd_residuals(self, U, mu, F0):
+        """G1 = F0 - mu w' and G2 = mu w - gamma (0 for unbounded inputs)."""
+        w, dw, _ = self.bound_terms(U)
+        return F0 - mu * dw, np.where(self.kind == NONE, 0.0, mu * w - self.gamma)
+
+    def residual_of(self, U, mu, F0) -> float:
+        """The monitored residual norm at (U, mu) given F0 there."""
+        if self.pd:
+            G1, G2 = self.pd_residuals(U, mu, F0)
+            return math.sqrt(dot(G1, G1) + dot(G2, G2))
+        return norm(F0 + self.barrier_gradient(U, self.gamma))
+
+    def curvature(self, U, mu) -> np.ndarray:
+        """Sigma: the exact diagonal the bound treatment adds to F0_U."""
+        if self.pd:
+            w, dw, ddw = self.bound_terms(U)
+            return np.where(self.kind == NONE, 0.0, mu * (dw * dw / w - ddw))
+        return self.barrier_curvature(U, self.gamma)
+
+    def preconditioner(self, Sigma) -> np.ndarray:
+        M = self.D + Sigma
+        return np.where(M < self.D_floor, self.D_floor, M)
+
+    def _operator(self, U, x, P, dtau, gamma, base, Sigma):
+        """v -> J v: the Jacobian of G (barrier) or of F0 plus diag(Sigma) (primal-dual), by a
+        forward difference of length fd_step (unit Krylov vectors of the unpreconditioned
+        barrier form are used as they are, as in Algorithm 10)."""
+        if self.pd:
+            return self._smooth_operator(U, x, P, dtau, base, Sigma)
+        return self._barrier_operator(U, x, P, dtau, gamma, base)
 
     def _safeguard(self, U, cand) -> tuple[np.ndarray, bool]:
         tau = self.opts.fraction_to_boundary
@@ -218,14 +326,16 @@ class CGMRESController:
         out = np.where(cand < lower, lower, np.where(cand > upper, upper, cand))
         return out, bool(np.any(out != cand))
 
-    def _gmres(self, U, x, P, dtau, gamma, G_base, b, guess, kmax):
-        """Algorithm 10: solve (dG/dU) y = b by forward-difference GMRES(kmax) from guess."""
-        d = self.opts.fd_step
+    def _mu_step(self, mu, cand) -> np.ndarray:
+        floor = self.opts.mu_floor * mu
+        return np.where(cand < floor, floor, cand)
+
+    def _gmres(self, apply, b, guess, kmax, M=None):
+        """Algorithm 10: solve J y = b by GMRES(kmax) from guess, J applied by `apply`; with a
+        diagonal M, right-preconditioned (J M^-1 z = b - J guess, y = guess + M^-1 z)."""
         nv = norm(guess)
         if nv > 0.0:
-            w = guess / nv
-            Ad = (self.G(U + d * w, x, P, dtau, gamma) - G_base) / d * nv
-            r = b - Ad
+            r = b - apply(guess, False)
         else:
             r = b.copy()
         beta = norm(r)
@@ -238,7 +348,7 @@ class CGMRESController:
         g[0] = beta
         used = 0
         for k in range(kmax):
-            w = (self.G(U + d * V[k], x, P, dtau, gamma) - G_base) / d
+            w = apply(V[k], True) if M is None else apply(V[k] / M, False)
             for j in range(k + 1):
                 h = dot(w, V[j])
                 H[j, k] = h
@@ -268,9 +378,15 @@ class CGMRESController:
             for j in range(i + 1, used):
                 s = s - H[i, j] * y[j]
             y[i] = s / H[i, i]
-        out = guess.copy()
-        for j in range(used):
-            out = out + y[j] * V[j]
+        if M is None:
+            out = guess.copy()
+            for j in range(used):
+                out = out + y[j] * V[j]
+        else:
+            z = np.zeros(self.n)
+            for j in range(used):
+                z = z + y[j] * V[j]
+            out = guess + z / M
         return out, abs(g[used])
 
     # ---- Algorithm 6 --------------------------------------------------------------------------
@@ -298,16 +414,28 @@ class CGMRESController:
         for level in range(o.gamma_levels):
             if level > 0:
                 gamma = gamma * o.gamma_factor
-            G0 = self.G(U, x0, P, dtau, gamma)
-            r0 = norm(G0)
+            F0 = self.F0(U, x0, P, dtau)
+            G = F0 + self.barrier_gradient(U, gamma)
+            J = self.barrier_cost(U, x0, P, dtau, gamma)
             for _ in range(o.init_newton_iters):
+                Sigma = self.barrier_curvature(U, gamma)
+                apply = self._smooth_operator(U, x0, P, dtau, F0, Sigma)
                 step = np.zeros(self.n)
                 for _ in range(o.init_gmres_restarts):
-                    step, _ = self._gmres(U, x0, P, dtau, gamma, G0, -G0, step, kdim)
-                accepted = self._line_search(U, step, x0, P, dtau, gamma, r0)
+                    step, _ = self._gmres(apply, -G, step, kdim)
+                slope = dot(G, step)
+                if not slope < 0.0:  # not a descent direction: scaled gradient step
+                    Dg = self._diagonal(U, x0, P, dtau, F0) + Sigma
+                    floor = 1e-8 * float(np.max(np.abs(Dg)))
+                    Dg = np.where(Dg < floor, floor, Dg)
+                    step = -G / Dg
+                    slope = dot(G, step)
+                accepted = self._line_search(U, step, x0, P, dtau, gamma, J, slope)
                 if accepted is None:
-                    break  # no decrease along this Newton direction: next gamma level
-                U, G0, r0 = accepted
+                    break  # no decrease of the barrier cost: next gamma level
+                U, J = accepted
+                F0 = self.F0(U, x0, P, dtau)
+                G = F0 + self.barrier_gradient(U, gamma)
         if not np.all(np.isfinite(U)):
             status |= DIVERGED
         self.gamma = gamma
@@ -315,15 +443,41 @@ class CGMRESController:
         self.Udot = np.zeros(self.n)
         self.x_prev, self.t_prev = x0, t0
         self.P_prev, self.Pdot_prev, self.dtau_prev, self.dtau_rate_prev = P, Pdot, dtau, dtau_rate
-        self._G_prev = self.G(U, x0, P, dtau, gamma)
-        self.residual_norm = norm(self._G_prev)
+        F0 = self.F0(U, x0, P, dtau)
+        if self.pd:
+            w, _, _ = self.bound_terms(U)
+            self.mu = np.where(self.kind == NONE, 0.0, gamma / w)
+        if self.precond:
+            self._freeze_diagonal(U, x0, P, dtau, F0)
+        self._F0_prev = F0
+        self.residual_norm = self.residual_of(U, self.mu, F0)
         self.initialized = True
         return U[:self.nu].copy(), status | self._monitor()
 
-    def _line_search(self, U, step, x, P, dtau, gamma, r0):
-        """Newton step of init: the largest a <= 1 keeping every input within the fraction
-        of its distance to the bounds, halved (at most init_line_search times) until
-        ||G|| decreases by the Armijo factor (1 - 1e-4 a). None if no trial decreases it."""
+    def _barrier_operator(self, U, x, P, dtau, gamma, base):
+        """The literal operator: forward differences of G (Algorithm 10)."""
+        d = self.opts.fd_step
+
+        def apply(v, unit):
+            if unit:
+                return (self.G(U + d * v, x, P, dtau, gamma) - base) / d
+            nv = norm(v)
+            if not nv > 0.0:
+                return np.zeros(self.n)
+            return (self.G(U + d * (v / nv), x, P, dtau, gamma) - base) / d * nv
+        return apply
+
+    def _freeze_diagonal(self, U, x, P, dtau, F0) -> None:
+        """The frozen part of the preconditioner: diag F0_U at the initial point."""
+        self.D = self._diagonal(U, x, P, dtau, F0)
+        self.D_floor = 1e-8 * float(np.max(np.abs(self.D)))
+
+    def _line_search(self, U, step, x, P, dtau, gamma, J0, slope):
+        """Step of init along `step` (a descent direction of the barrier cost J_b): the
+        largest a <= 1 keeping every input within fraction_to_boundary of its distance to the
+        bounds, halved (at most init_line_search times) until the Armijo condition
+        J_b(U + a step) <= J_b(U) + 1e-4 a dtau slope holds (dJ_b/dU = dtau G). None if no
+        trial satisfies it."""
         tau = self.opts.fraction_to_boundary
         a = 1.0
         for j in range(self.n):
@@ -337,12 +491,53 @@ class CGMRESController:
                 a = lim
         for _ in range(self.opts.init_line_search + 1):
             trial = U + a * step
-            G1 = self.G(trial, x, P, dtau, gamma)
-            r1 = norm(G1)
-            if r1 <= (1.0 - 1e-4 * a) * r0:
-                return trial, G1, r1
+            J1 = self.barrier_cost(trial, x, P, dtau, gamma)
+            if J1 <= J0 + 1e-4 * a * dtau * slope:
+                return trial, J1
             a = 0.5 * a
         return None
+
+    def barrier_cost(self, U, x, P, dtau, gamma) -> float:
+        """J_b = J(U) - dtau gamma sum log(distances to the finite bounds) (inf outside)."""
+        J = float(self._cost(U, x, P, dtau, self.params, self.weights))
+        s = 0.0
+        for i in range(self.n):
+            k = int(self.kind[i])
+            if k & LOWER:
+                d = U[i] - self.lo[i]
+                s = s + (math.log(d) if d > 0.0 else -math.inf)
+            if k & UPPER:
+                d = self.hi[i] - U[i]
+                s = s + (math.log(d) if d > 0.0 else -math.inf)
+        return J - dtau * gamma * s
+
+    def barrier_curvature(self, U, gamma) -> np.ndarray:
+        a, b = self.hi - U, U - self.lo
+        return gamma * (1.0 / (a * a) + 1.0 / (b * b))
+
+    def _smooth_operator(self, U, x, P, dtau, base, Sigma):
+        """v -> (forward difference of F0 along v) + Sigma v: the Jacobian of G without
+        differencing the barrier (accurate near the bounds, where the barrier's curvature
+        changes within the difference step)."""
+        d = self.opts.fd_step
+
+        def apply(v, unit):
+            nv = norm(v)
+            if not nv > 0.0:
+                return np.zeros(self.n)
+            return (self.F0(U + d * (v / nv), x, P, dtau) - base) / d * nv + Sigma * v
+        return apply
+
+    def _diagonal(self, U, x, P, dtau, F0) -> np.ndarray:
+        """The diagonal of F0_U at U by forward differences (N nu evaluations)."""
+        d = self.opts.fd_step
+        D = np.zeros(self.n)
+        trial = U.copy()
+        for j in range(self.n):
+            trial[j] = U[j] + d
+            D[j] = (self.F0(trial, x, P, dtau)[j] - F0[j]) / d
+            trial[j] = U[j]
+        return D
 
     def _settings_finite(self) -> bool:
         return bool(np.all(np.isfinite(self.params)) and np.all(np.isfinite(self.weights)))
@@ -350,25 +545,79 @@ class CGMRESController:
     def _monitor(self) -> int:
         return OK if self.residual_norm <= self.opts.residual_bound else DIVERGED
 
+    def _newton_direction(self, U, mu, x, P, dtau, base, s1, s2, guess, kmax):
+        """Direction (dU, dmu) of the linearized optimality system with right-hand sides
+        (s1, s2); s2 and dmu only in the primal-dual form (mu eliminated: condensed system
+        (F0_U + diag Sigma) dU = s1 + w' s2 / w, then dmu = (s2 - mu w' dU) / w)."""
+        Sigma = self.curvature(U, mu) if (self.pd or self.precond) else None
+        M = self.preconditioner(Sigma) if self.precond else None
+        apply = self._operator(U, x, P, dtau, self.gamma, base, Sigma)
+        if not self.pd:
+            dU, lin = self._gmres(apply, s1, guess, kmax, M)
+            return dU, None, lin
+        w, dw, _ = self.bound_terms(U)
+        rhs = s1 + dw * s2 / w
+        dU, lin = self._gmres(apply, rhs, guess, kmax, M)
+        dmu = np.where(self.kind == NONE, 0.0, (s2 - mu * dw * dU) / w)
+        return dU, dmu, lin
+
     def continuation_step(self, h: float, xdot: np.ndarray) -> int:
-        """Algorithm 10 plus the Euler step on U from the stored (U, x_prev, t_prev)."""
+        """The predictor (Algorithm 10 and the Euler step on U) from (U, x_prev, t_prev)."""
         o = self.opts
         d = o.fd_step
-        if self._G_prev is None:
-            self._G_prev = self.G(self.U, self.x_prev, self.P_prev, self.dtau_prev, self.gamma)
-        G0 = self._G_prev
+        if self._F0_prev is None:
+            self._F0_prev = self.F0(self.U, self.x_prev, self.P_prev, self.dtau_prev)
+        U, mu = self.U, self.mu
         x1 = self.x_prev + d * xdot
         P1 = self.P_prev + d * self.Pdot_prev
         dtau1 = self.dtau_prev + d * self.dtau_rate_prev
-        G1 = self.G(self.U, x1, P1, dtau1, self.gamma)
-        b = -o.zeta * G0 - (G1 - G0) / d
         guess = self.Udot if o.warm_start else np.zeros(self.n)
-        Udot, self.linear_residual = self._gmres(self.U, x1, P1, dtau1, self.gamma, G1, b,
-                                                 guess, o.k_max)
-        new, clipped = self._safeguard(self.U, self.U + h * Udot)
+        if self.pd:
+            F0s = self.F0(U, x1, P1, dtau1)
+            G1, G2 = self.pd_residuals(U, mu, self._F0_prev)
+            s1 = -o.zeta * G1 - (F0s - self._F0_prev) / d
+            s2 = -o.zeta * G2
+            Udot, mudot, self.linear_residual = self._newton_direction(
+                U, mu, x1, P1, dtau1, F0s, s1, s2, guess, o.k_max)
+        else:
+            G0 = self._F0_prev + self.barrier_gradient(U, self.gamma)
+            Gs = self.G(U, x1, P1, dtau1, self.gamma)
+            b = -o.zeta * G0 - (Gs - G0) / d
+            Udot, mudot, self.linear_residual = self._newton_direction(
+                U, mu, x1, P1, dtau1, Gs, b, None, guess, o.k_max)
+        new, clipped = self._safeguard(U, U + h * Udot)
         if not (np.all(np.isfinite(new)) and np.all(np.isfinite(Udot))):
             return DIVERGED
+        if self.pd:
+            mu_new = self._mu_step(mu, mu + h * mudot)
+            if not np.all(np.isfinite(mu_new)):
+                return DIVERGED
+            self.mu = mu_new
         self.U, self.Udot = new, Udot
+        return CLIPPED if clipped else OK
+
+    def corrector_step(self, x, P, dtau) -> int:
+        """A Newton step on the optimality system at the current (x, t), GMRES from zero."""
+        o = self.opts
+        U, mu = self.U, self.mu
+        F0c = self.F0(U, x, P, dtau)
+        if self.pd:
+            G1, G2 = self.pd_residuals(U, mu, F0c)
+            dU, dmu, _ = self._newton_direction(U, mu, x, P, dtau, F0c, -G1, -G2,
+                                                np.zeros(self.n), o.corrector_k)
+        else:
+            G = F0c + self.barrier_gradient(U, self.gamma)
+            dU, dmu, _ = self._newton_direction(U, mu, x, P, dtau, G, -G, None,
+                                                np.zeros(self.n), o.corrector_k)
+        new, clipped = self._safeguard(U, U + dU)
+        if not np.all(np.isfinite(new)):
+            return DIVERGED
+        if self.pd:
+            mu_new = self._mu_step(mu, mu + dmu)
+            if not np.all(np.isfinite(mu_new)):
+                return DIVERGED
+            self.mu = mu_new
+        self.U = new
         return CLIPPED if clipped else OK
 
     def update(self, t: float, x) -> tuple[np.ndarray, int]:
@@ -386,22 +635,45 @@ class CGMRESController:
         finite, ref, anchor = self.horizon.evaluate(t, self.t_start)
         if not finite:
             return u_prev, NONFINITE_INPUT
+        P, Pdot, dtau, dtau_rate = ref
         xdot = (x - self.x_prev) / h
         status = self.continuation_step(h, xdot)
         self.horizon.commit(anchor)
-        P, Pdot, dtau, dtau_rate = ref
+        if not status & DIVERGED:
+            for _ in range(self.opts.corrector_steps if self.opts.corrector_k else 0):
+                status |= self.corrector_step(x, P, dtau)
         self.x_prev, self.t_prev = x, t
         self.P_prev, self.Pdot_prev, self.dtau_prev, self.dtau_rate_prev = P, Pdot, dtau, dtau_rate
-        self._G_prev = self.G(self.U, x, P, dtau, self.gamma)
-        self.residual_norm = norm(self._G_prev)
+        self._F0_prev = self.F0(self.U, x, P, dtau)
+        self.residual_norm = self.residual_of(self.U, self.mu, self._F0_prev)
         return self.U[:self.nu].copy(), status | self._monitor()
 
     def get_solution(self) -> tuple[np.ndarray, np.ndarray]:
         return self.U.copy(), self.Udot.copy()
 
+    @property
+    def state_size(self) -> int:
+        return (3 if self.pd else 2) * self.n
+
+    def get_state(self) -> np.ndarray:
+        """Everything an update starts from besides x, t: U, Udot (and mu)."""
+        parts = [self.U, self.Udot] + ([self.mu] if self.pd else [])
+        return np.concatenate(parts)
+
+    def set_state(self, state) -> int:
+        state = np.asarray(state, dtype=float)
+        n = self.n
+        status = self.set_solution(state[:n], state[n:2 * n])
+        if status == OK and self.pd:
+            mu = state[2 * n:3 * n]
+            if not np.all(np.isfinite(mu)) or np.any(mu < 0):
+                return BAD_ARGUMENT
+            self.mu = mu.copy()
+        return status
+
     def set_solution(self, U, Udot) -> int:
         """Overwrite the warm-start state (the replay check uses this); the cached residual
-        is recomputed at the next update."""
+        is recomputed at the next update. The multipliers are kept."""
         U, Udot = np.array(U, dtype=float), np.array(Udot, dtype=float)
         if U.shape != (self.n,) or Udot.shape != (self.n,):
             return BAD_ARGUMENT
@@ -410,8 +682,13 @@ class CGMRESController:
         if not np.all((U > self.lo) & (U < self.hi)):
             return BAD_ARGUMENT
         self.U, self.Udot = U.copy(), Udot.copy()
-        self._G_prev = None
+        self._F0_prev = None
         return OK
+
+
+def bound_kind(inp) -> int:
+    lo, hi = math.isfinite(inp.lower), math.isfinite(inp.upper)
+    return BOTH if lo and hi else LOWER if lo else UPPER if hi else NONE
 
 
 # ---- code generation ----------------------------------------------------------------------
@@ -437,7 +714,7 @@ def _context(problem: Problem, options: CGMRESOptions, preset: str) -> dict:
         "p": problem.name, "P": problem.name.upper(), "version": __version__,
         "nx": problem.nx, "nu": problem.nu, "N": problem.N, "nref": problem.nref,
         "nparam": problem.nparam, "nweight": problem.nweight, "ndist": problem.ndist, "n": n,
-        "kdim": max(options.k_max, options.init_krylov_dim or n),
+        "kdim": max(options.k_max, options.corrector_k, options.init_krylov_dim or n),
         "init_kdim": options.init_krylov_dim or n,
         "opts": options, "preset": preset, "gamma_final": gamma_final,
         "margin": 2.0 * options.fd_step, "T_f": problem.N * problem.prediction_step,
@@ -449,6 +726,11 @@ def _context(problem: Problem, options: CGMRESOptions, preset: str) -> dict:
         "weight_defaults": list(problem.default_weights()),
         "references": problem.reference_specs,
         "angles": [k for k, r in enumerate(problem.reference_specs) if r.angle],
+        "pd": options.formulation == "primal_dual",
+        "precond": options.preconditioner == "diagonal",
+        "bound_kinds": [bound_kind(i) for i in problem.input_specs],
+        "evals_per_update": options.evals_per_update,
+        "state_size": (3 if options.formulation == "primal_dual" else 2) * n,
     }
 
 
@@ -456,7 +738,7 @@ def generated_files(problem: Problem, options: CGMRESOptions, ocp: OcpFunctions,
                     preset: str, single_precision: bool = False) -> dict[str, str]:
     """Every file of the generated solver folder, by name."""
     p = problem.name
-    functions = [ocp.residual]
+    functions = [ocp.residual, ocp.cost]
     if problem.reference_mode == "compiled":
         functions.append(ocp.reference(scenario, f"{p}_reference"))
     model = emit.casadi_sources(functions, p, f"{p}_model")

@@ -38,6 +38,24 @@ int falcon_cgmres_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define falcon_cgmres_residual_SZ_RES 1
 #define falcon_cgmres_residual_SZ_IW 0
 #define falcon_cgmres_residual_SZ_W 0
+int falcon_cgmres_cost(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int falcon_cgmres_cost_checkout(void);
+void falcon_cgmres_cost_release(int mem);
+void falcon_cgmres_cost_incref(void);
+void falcon_cgmres_cost_decref(void);
+casadi_int falcon_cgmres_cost_n_in(void);
+casadi_int falcon_cgmres_cost_n_out(void);
+casadi_real falcon_cgmres_cost_default_in(casadi_int i);
+const char* falcon_cgmres_cost_name_in(casadi_int i);
+const char* falcon_cgmres_cost_name_out(casadi_int i);
+const casadi_int* falcon_cgmres_cost_sparsity_in(casadi_int i);
+const casadi_int* falcon_cgmres_cost_sparsity_out(casadi_int i);
+int falcon_cgmres_cost_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int falcon_cgmres_cost_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define falcon_cgmres_cost_SZ_ARG 6
+#define falcon_cgmres_cost_SZ_RES 1
+#define falcon_cgmres_cost_SZ_IW 0
+#define falcon_cgmres_cost_SZ_W 0
 int falcon_cgmres_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int falcon_cgmres_reference_checkout(void);
 void falcon_cgmres_reference_release(int mem);
