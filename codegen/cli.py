@@ -130,6 +130,26 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--plot", default=None, metavar="FILE.png",
                    help="write a PNG overlaying the C, Python (and oracle) runs")
     v.add_argument("--json", action="store_true", help="print one JSON object")
+    bn = sub.add_parser("bench", help="time, instructions, floor and scaling of the generated "
+                        "solvers, and the peers on the same OCP", formatter_class=fmt)
+    _problem_args(bn)
+    bn.add_argument("--scenario", default=None, help="scenario of the closed loops (default: "
+                    "the problem's first)")
+    bn.add_argument("--horizons", default="5,10,20,40,80", metavar="N,N", help="horizons")
+    bn.add_argument("--presets", default="robust,dissertation", metavar="A,B",
+                    help="solver presets to measure")
+    bn.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="closed-loop duration (default: the scenario's)")
+    bn.add_argument("--min-updates", type=_positive_int, default=1000, metavar="K",
+                    help="timed updates per solver and horizon at least (closed loops repeated)")
+    bn.add_argument("--peers", action="store_true",
+                    help="also run CasADi+IPOPT, CasADi sqpmethod and the Optimization Engine "
+                         "(PANOC; needs opengen and cargo) at N = --peer-horizon")
+    bn.add_argument("--peer-horizon", type=_positive_int, default=10, metavar="N")
+    bn.add_argument("--json", action="store_true", help="print one JSON object")
+    bn.add_argument("-o", "--output", default=None, metavar="FILE.md",
+                    help="write the Markdown report here")
+
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
     r.add_argument("kind", choices=["verification", "oracle", "variants"],
@@ -175,6 +195,12 @@ def _settings(problem, args):
                                      disturbance=dict(args.disturbance))
 
 
+def note(text: str) -> None:
+    """A line about a long step on stderr when it is a terminal; silent otherwise."""
+    if sys.stderr.isatty():
+        print(f"... {text}", file=sys.stderr, flush=True)
+
+
 class Progress:
     """A progress line on stderr when it is a terminal; silent otherwise."""
 
@@ -211,10 +237,12 @@ def cmd_build(args) -> int:
     from .verify import run_c, run_summary
     problem = _load(args)
     out = Path(args.output or problem.name)
+    note(f"deriving and generating {problem.name} (N = {problem.N}) into {out}/")
     generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario)
     root = _root(args)
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:10]
     lib_dir = root / "library" / f"{problem.name}-{key}"
+    note("compiling the generated folder alone with CMake")
     lib = build.compile_library(out, lib_dir)
     size = build.workspace_bytes(out, lib, problem.name, lib_dir)
     print(f"generated {out}/ ({generated.solver_name}, preset {generated.preset}, N = "
@@ -223,6 +251,7 @@ def cmd_build(args) -> int:
     if args.run:
         from .plot import plot_runs
         settings = _settings(generated.problem, args)
+        note(f"building the C harness and running scenario {settings.scenario}")
         traj = run_c(generated, settings, root)
         summary = run_summary(generated.problem, traj)
         _print_metrics(summary, f"C closed loop, scenario {settings.scenario}, "
@@ -243,6 +272,7 @@ def cmd_simulate(args) -> int:
     generated = generated_for(problem, args.scenario, args.preset, root)
     settings = _settings(generated.problem, args)
     if args.backend == "c":
+        note("building the C harness and running the closed loop")
         traj = run_c(generated, settings, root)
     elif args.backend == "ipopt":
         from .oracle import controller_for
@@ -282,6 +312,7 @@ def _write_csv(problem, traj, path) -> None:
 def cmd_verify(args) -> int:
     from .verify import verify
     problem = _load(args)
+    note("generating, compiling the solver and the harness (cached), running both closed loops")
     report = verify(problem, args.scenario, args.preset, args.duration, args.x0,
                     args.tolerance, _root(args),
                     progress=Progress("closed loops" + (" and oracle" if args.oracle else "")),
@@ -316,16 +347,80 @@ def cmd_verify(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def _ints(text: str, option: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: expected integers like 5,10,20") from None
+    if any(v < 1 for v in values):
+        raise UsageError(f"{option} {text!r}: horizons must be at least 1")
+    return values
+
+
+def cmd_bench(args) -> int:
+    from . import __version__, bench
+    from .reports import machine
+    from .solvers.cgmres import PRESETS
+    problem = _load(args)
+    horizons = _ints(args.horizons, "--horizons")
+    presets = args.presets.split(",")
+    for preset in presets:
+        if preset not in PRESETS:
+            raise UsageError(f"unknown preset {preset!r}; choose from " + ", ".join(PRESETS))
+    problem.scenario(args.scenario)
+    root = _root(args)
+    report = bench.run(problem, presets, horizons, args.scenario, root, args.min_updates,
+                       args.duration, progress=Progress("bench"))
+    if args.peers:
+        from . import peers
+        from .closed_loop import RunSettings
+        from .verify import generated_for
+        gen = generated_for(problem.replace(N=args.peer_horizon), args.scenario, presets[0],
+                            root)
+        settings = RunSettings.from_scenario(gen.problem, gen.scenario, args.duration)
+        ours = [r for r in report["results"] if r["N"] == args.peer_horizon]
+        report["peers"] = []
+        for r in ours:
+            from .verify import run_c
+            g = generated_for(gen.problem, args.scenario, r["preset"], root)
+            mse = tracking_mse_of(g, run_c(g, settings, root))
+            report["peers"].append({"peer": f"nmpc-codegen {r['solver']} (C)",
+                                    "what": f"fixed {r['residual_evals_per_update']} residual "
+                                            "evaluations per update",
+                                    "median_ms": r["median_us"] / 1e3,
+                                    "p99_ms": r["p99_us"] / 1e3,
+                                    "max_ms": r["max_us"] / 1e3, "failures": 0, "mse": mse})
+        report["peers"].append(peers.ipopt(gen, settings))
+        report["peers"].append(peers.sqpmethod(gen, settings))
+        if peers.open_available() is None:
+            report["peers"].append(peers.optimization_engine(gen, settings, root / "open"))
+        else:
+            print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
+    command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
+        else f"nmpc-codegen bench {args.problem}"
+    if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(bench.markdown(report, command, machine(), __version__))
+        print(f"wrote {args.output}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"command": command, "machine": machine(), **report}, indent=2))
+    elif not args.output:
+        print(bench.markdown(report, command, machine(), __version__))
+    return 0
+
+
+def tracking_mse_of(generated, run) -> dict:
+    from .metrics import tracking_mse
+    return tracking_mse(generated.problem, run)
+
+
 def cmd_report(args) -> int:
     from .reports import oracle_table, variants_table, verification_table
     problem = _load(args)
     scenarios = args.scenarios.split(",") if args.scenarios else list(problem.scenarios)
     for sc in scenarios:
         problem.scenario(sc)
-    try:
-        horizons = [int(v) for v in args.horizons.split(",")]
-    except ValueError:
-        raise UsageError(f"--horizons {args.horizons!r}: expected integers like 5,10,20") from None
+    horizons = _ints(args.horizons, "--horizons")
     command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
         else f"nmpc-codegen report {args.kind} {args.problem}"
     progress = Progress(f"report {args.kind}")
@@ -365,7 +460,7 @@ def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
         return {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify,
-                "report": cmd_report}[args.command](args)
+                "bench": cmd_bench, "report": cmd_report}[args.command](args)
     except NmpcError as exc:
         print(f"nmpc-codegen {args.command}: error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, UsageError) else 1

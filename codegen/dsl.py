@@ -269,17 +269,17 @@ class Problem:
     scenarios = property(lambda self: dict(self._scenarios))
 
     @property
-    def x_sym(self): return ca.vertcat(*[s for _, s in self._states])
+    def x_sym(self): return _stack(s for _, s in self._states)
     @property
-    def u_sym(self): return ca.vertcat(*[s for _, s in self._inputs])
+    def u_sym(self): return _stack(s for _, s in self._inputs)
     @property
-    def param_sym(self): return ca.vertcat(*[s for _, s in self._params])
+    def param_sym(self): return _stack(s for _, s in self._params)
     @property
-    def weight_sym(self): return ca.vertcat(*[s for _, s in self._weights])
+    def weight_sym(self): return _stack(s for _, s in self._weights)
     @property
-    def ref_sym(self): return ca.vertcat(*[s for _, s in self._refs])
+    def ref_sym(self): return _stack(s for _, s in self._refs)
     @property
-    def dist_sym(self): return ca.vertcat(*[s for _, s in self._dists])
+    def dist_sym(self): return _stack(s for _, s in self._dists)
 
     dynamics = property(lambda self: self._dynamics)
     stage_cost = property(lambda self: self._stage_cost)
@@ -468,6 +468,12 @@ class Problem:
                 "stage cost: its Hessian in the inputs is not positive definite at the initial "
                 f"point (smallest eigenvalue {eig.min():.3g}; weakest input {weak!r}); give "
                 "every input a positive quadratic weight")
+
+
+def _stack(symbols) -> ca.SX:
+    """The symbols as one SX column (an empty SX column, not a DM, when there are none)."""
+    symbols = list(symbols)
+    return ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
 
 
 def _split(names) -> list[str]:

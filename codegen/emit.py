@@ -23,6 +23,10 @@ _CASADI_EVAL = re.compile(
     r"^((?:static )?int \w+\(const casadi_real\*\* arg, casadi_real\*\* res, "
     r"casadi_int\* iw, casadi_real\* w, int mem\) ?\{)$", re.M)
 _CASADI_MEM = re.compile(r"^(void \w+_release\(int mem\) \{)$", re.M)
+# Our solvers pass every argument and result array, so CasADi's NULL checks on each read and
+# write are dropped (about a fifth of the instructions of a residual evaluation).
+_CASADI_READ = re.compile(r"=arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0;")
+_CASADI_WRITE = re.compile(r"if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=")
 
 
 def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> dict[str, str]:
@@ -48,6 +52,11 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
         header = Path(tmp, f"{basename}.h").read_text()
     source = _CASADI_EVAL.sub(r"\1\n  (void)arg; (void)res; (void)iw; (void)w; (void)mem;", source)
     source = _CASADI_MEM.sub(r"\1\n  (void)mem;", source)
+    source = _CASADI_READ.sub(r"=arg[\1][\2];", source)
+    source = _CASADI_WRITE.sub(r"res[\1][\2]=", source)
+    source = source.replace(" *   3) user code: owned by the user\n", " *   3) user code: owned by "
+                            "the user\n *   Specialized by nmpc-codegen: every argument and "
+                            "result must be non-NULL.\n", 1)
     guard = f"{prefix.upper()}_{basename.upper()}_H"
     header = (f"#ifndef {guard}\n#define {guard}\n#include \"{prefix}_config.h\"\n"
               + header + f"#endif /* {guard} */\n")

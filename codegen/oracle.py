@@ -45,7 +45,8 @@ class OracleNLP:
     check of the single-shooting solution)."""
 
     def __init__(self, problem: Problem, ocp: OcpFunctions, bounds: str = "barrier",
-                 gamma: float = 1e-3, formulation: str = "single"):
+                 gamma: float = 1e-3, formulation: str = "single", plugin: str = "ipopt",
+                 options: dict | None = None):
         if bounds not in BOUNDS:
             raise UsageError(f"bounds {bounds!r}: choose one of {', '.join(BOUNDS)}")
         if formulation not in ("single", "multiple"):
@@ -93,8 +94,8 @@ class OracleNLP:
             self._lbg = self._ubg = np.zeros(nx * N)
             self._predict = ocp.predicted_states
         self.formulation = formulation
-        self.solver = ca.nlpsol(f"{problem.name}_oracle_{formulation}", "ipopt", nlp,
-                                IPOPT_OPTIONS)
+        self.solver = ca.nlpsol(f"{problem.name}_{plugin}_{formulation}", plugin, nlp,
+                                IPOPT_OPTIONS if options is None else options)
         total = ocp.cost(U, x0, P, dtau, th, w) + dtau * barrier
         self._cost = ca.Function("J", [U, params], [total])
         self._grad = ca.Function("dJ", [U, params], [ca.gradient(total, U) / dtau])
@@ -145,9 +146,10 @@ class IpoptController:
     previous solution. Same interface as the Python reference solvers."""
 
     def __init__(self, problem: Problem, ocp: OcpFunctions, reference=None,
-                 bounds: str = "barrier", gamma: float = 1e-3, horizon_alpha: float = 0.0):
+                 bounds: str = "barrier", gamma: float = 1e-3, horizon_alpha: float = 0.0,
+                 nlp: "OracleNLP | None" = None):
         self.problem, self.nu = problem, problem.nu
-        self.nlp = OracleNLP(problem, ocp, bounds, gamma)
+        self.nlp = nlp or OracleNLP(problem, ocp, bounds, gamma)
         self.horizon = StageReference(problem, horizon_alpha, reference)
         self.params = problem.default_parameters()
         self.weights = problem.default_weights()

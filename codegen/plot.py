@@ -25,8 +25,8 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     track = problem.tracking
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
-    ax_plane, ax_err, ax_u, ax_res = axes.ravel()
+    fig, axes = plt.subplots(3, 2, figsize=(12, 12))
+    ax_plane, ax_x, ax_err, ax_u, ax_res, ax_st = axes.ravel()
     first = next(iter(runs.values()))
     if len(track) >= 2:
         (lx, sx, rx, _), (ly, sy, ry, _) = track[0], track[1]
@@ -41,6 +41,17 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
         ax_plane.legend(fontsize=8)
     else:
         ax_plane.axis("off")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    tracked = {s: r for _, s, r, _ in track}
+    for j, name in enumerate(problem.state_names):
+        c = colors[j % len(colors)]
+        for k, (label, tr) in enumerate(runs.items()):
+            ax_x.plot(tr.t, tr.x[:, j], _STYLES[k % 4], color=c, label=name if k == 0 else None)
+        if j in tracked:
+            ax_x.plot(first.t, first.ref[:, tracked[j]], color=c, lw=3, alpha=0.25)
+    ax_x.set_title("states (thick: reference)")
+    ax_x.set_xlabel("t [s]")
+    ax_x.legend(fontsize=8, ncol=3)
     for k, (label, tr) in enumerate(runs.items()):
         for lab, s, r, angle in track:
             e = tr.x[:, s] - tr.ref[:, r]
@@ -49,7 +60,6 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
     ax_err.set_title("tracking errors (angles wrapped)")
     ax_err.set_xlabel("t [s]")
     ax_err.legend(fontsize=8, ncol=2)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for j, inp in enumerate(problem.input_specs):
         c = colors[j % len(colors)]
         for k, (label, tr) in enumerate(runs.items()):
@@ -66,6 +76,21 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
     ax_res.set_title("residual norm ||F||")
     ax_res.set_xlabel("t [s]")
     ax_res.legend(fontsize=8)
+    from .solvers.cgmres import STATUS_NAMES
+    for k, (label, tr) in enumerate(runs.items()):
+        labelled = False
+        for row, (bit, name) in enumerate(STATUS_NAMES.items()):
+            hit = (tr.status & bit) != 0
+            if hit.any():
+                ax_st.plot(tr.t[hit], np.full(hit.sum(), row + 0.15 * k), "|", ms=8,
+                           color=colors[k % len(colors)], label=None if labelled else label)
+                labelled = True
+    if ax_st.get_legend_handles_labels()[0]:
+        ax_st.legend(fontsize=8)
+    ax_st.set_yticks(range(len(STATUS_NAMES)), list(STATUS_NAMES.values()), fontsize=8)
+    ax_st.set_ylim(-0.5, len(STATUS_NAMES) - 0.5)
+    ax_st.set_title("status flags raised")
+    ax_st.set_xlabel("t [s]")
     fig.suptitle(title or problem.name)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -10,7 +10,8 @@
 // Keys: mode closed_loop|replay|timing, dt, steps, substeps, x0, plant_params, disturbance,
 //       params, weights (controller overrides), output (CSV path), trace (replay input),
 //       repeat (timing: closed loops to run; the output gets one line per update, in ns),
-//       solution 1 (closed loop: append the whole input sequence U of every sample).
+//       solution 1 (closed loop: append the whole input sequence U of every sample),
+//       calls (residual_timing: residual evaluations to time, spread over the samples).
 #include <Eigen/Dense>
 
 #include <chrono>
@@ -240,6 +241,21 @@ int timing(const Config &cfg) {
     return 0;
 }
 
+// Wall time of the residual evaluation alone, at the points of a closed loop: one line per
+// sample, ns per call averaged over a block of calls.
+int residual_timing(const Config &cfg) {
+    static adapter::Controller ctl;
+    FILE *out = open_output(cfg);
+    const int steps = static_cast<int>(cfg.number("steps"));
+    const int calls = static_cast<int>(cfg.number("calls"));
+    const int block = calls / steps > 0 ? calls / steps : 1;
+    run_loop(cfg, ctl, [&](int k, double, const StateVec &, const double *, int, long long) {
+        if (k > 0) std::fprintf(out, "%lld\n", ctl.time_residual(block));
+    });
+    std::fclose(out);
+    return 0;
+}
+
 // Step-by-step replay: the Python closed loop's measured states, and before each update its
 // solver state (U, Udot, ...), so that every step is compared from identical inputs.
 int replay(const Config &cfg) {
@@ -302,6 +318,7 @@ int main(int argc, char **argv) {
         if (mode == "closed_loop") return closed_loop(cfg);
         if (mode == "replay") return replay(cfg);
         if (mode == "timing") return timing(cfg);
+        if (mode == "residual_timing") return residual_timing(cfg);
         throw std::runtime_error("unknown mode " + mode);
     } catch (const std::exception &e) {
         std::fprintf(stderr, "nmpc_harness: %s\n", e.what());

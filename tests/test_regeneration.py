@@ -5,9 +5,11 @@ import re
 from pathlib import Path
 
 from codegen.build import generate
+from codegen.loader import load_problem
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMITTED = {"falcon_cgmres": dict(preset=None, scenario=None)}
+COMMITTED = {"falcon_cgmres": ROOT / "examples" / "falcon_cgmres.py",
+             "unicycle": ROOT / "examples" / "unicycle_cgmres.py"}
 
 
 def _files(folder: Path) -> dict:
@@ -20,17 +22,17 @@ def test_generating_twice_is_byte_identical(falcon, tmp_path):
     assert _files(tmp_path / "a") == _files(tmp_path / "b")
 
 
-def test_committed_generated_folder_is_current(falcon, tmp_path):
-    for name, how in COMMITTED.items():
+def test_committed_generated_folders_are_current(tmp_path):
+    for name, example in COMMITTED.items():
         fresh = tmp_path / name
-        generate(falcon, fresh, **how)
+        generate(load_problem(example), fresh)
         committed = ROOT / "generated" / name
         cmp = filecmp.dircmp(committed, fresh)
         assert not cmp.left_only and not cmp.right_only, (cmp.left_only, cmp.right_only)
         differ = [f for f in cmp.common_files
                   if (committed / f).read_bytes() != (fresh / f).read_bytes()]
         assert not differ, (f"generated/{name} is stale in {differ}; regenerate with: "
-                            f"nmpc-codegen build examples/falcon_cgmres.py -o generated/{name}")
+                            f"nmpc-codegen build examples/{example.name} -o generated/{name}")
 
 
 def test_no_timestamps_or_paths_in_generated_files(falcon, tmp_path):

@@ -1,0 +1,38 @@
+"""The bench command runs on a tiny configuration and produces well-formed output. (Timings
+are never asserted: they belong to bench/ and docs/benchmarks.md.)"""
+
+import json
+import math
+
+from test_cli import cli
+from conftest import FALCON
+
+
+def test_bench_tiny_configuration(build_root, tmp_path):
+    md = tmp_path / "bench.md"
+    proc = cli("bench", FALCON, "--horizons", "3,4", "--presets", "robust,dissertation",
+               "--duration", "1", "--min-updates", "20", "--json", "-o", md,
+               build_root=build_root)
+    report = json.loads(proc.stdout)
+    rows = report["results"]
+    assert [(r["preset"], r["N"]) for r in rows] == [("robust", 3), ("robust", 4),
+                                                    ("dissertation", 3), ("dissertation", 4)]
+    for r in rows:
+        assert r["updates"] >= 20
+        for key in ("median_us", "p99_us", "instructions_per_update", "residual_us",
+                    "instructions_per_residual", "floor_instructions", "workspace_bytes"):
+            assert isinstance(r[key], (int, float)) and math.isfinite(r[key]) and r[key] > 0, key
+        assert r["min_us"] <= r["median_us"] <= r["p99_us"]
+        assert r["residual_evals_per_update"] == (11 if r["preset"] == "robust" else 7)
+        # The floor is part of the update: the overhead cannot be negative.
+        assert r["floor_instructions"] < r["instructions_per_update"]
+    assert set(report["scaling"]) == {"robust", "dissertation"}
+    assert report["profile"]["functions"]["falcon_cgmres_update"] > 0
+    text = md.read_text()
+    assert "## Per update" in text and "cgmres/robust" in text and "Scaling in N" in text
+    assert "Machine:" in text and "nmpc-codegen bench" in text
+
+
+def test_bench_rejects_bad_horizons(build_root):
+    proc = cli("bench", FALCON, "--horizons", "5,x", build_root=build_root, check=False)
+    assert proc.returncode == 2 and "--horizons" in proc.stderr
