@@ -60,8 +60,8 @@ def callgrind_profile(harness: Harness, settings: RunSettings, work: Path) -> Pr
     harness._write_config({"mode": "timing", **harness._settings(settings, None, None),
                            "repeat": 1, "output": work / "callgrind_times.txt"}, cfg)
     proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-                           f"--toggle-collect={prefix}_update", str(harness.executable),
-                           str(cfg)], capture_output=True, text=True)
+                           f"--toggle-collect={prefix}_update", *harness.command(cfg)],
+                          capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"callgrind run failed: {proc.stderr.strip()[-500:]}")
     text = out.read_text()
@@ -94,7 +94,7 @@ def wall_times_us(harness: Harness, settings: RunSettings, work: Path, repeat: i
     cfg = work / "timing.cfg"
     harness._write_config({"mode": "timing", **harness._settings(settings, None, None),
                            "repeat": repeat, "output": out}, cfg)
-    proc = subprocess.run([str(harness.executable), str(cfg)], capture_output=True, text=True,
+    proc = subprocess.run(harness.command(cfg), capture_output=True, text=True,
                           preexec_fn=_pinned())
     if proc.returncode != 0:
         raise BuildError(f"timing run failed: {proc.stderr.strip()}")
@@ -110,7 +110,7 @@ def residual_time_us(harness: Harness, settings: RunSettings, work: Path,
     cfg = work / "residual.cfg"
     harness._write_config({"mode": "residual_timing", **harness._settings(settings, None, None),
                            "calls": calls, "output": out}, cfg)
-    proc = subprocess.run([str(harness.executable), str(cfg)], capture_output=True, text=True,
+    proc = subprocess.run(harness.command(cfg), capture_output=True, text=True,
                           preexec_fn=_pinned())
     if proc.returncode != 0:
         raise BuildError(f"residual timing failed: {proc.stderr.strip()}")

@@ -37,12 +37,12 @@ class Generated:
 
 
 def prepare(problem: Problem, solver: str = "cgmres", preset: str | None = None,
-            scenario: str | None = None, **overrides):
+            scenario: str | None = None, single_precision: bool = False, **overrides):
     """Validate the problem and the solver options; (module, preset, options, scenario)."""
     problem.validate()
     module = solvers.get(solver)
     preset = preset or module.DEFAULT_PRESET
-    options = module.options_for(problem, preset, **overrides)
+    options = module.options_for(problem, preset, single_precision, **overrides)
     return module, preset, options, problem.scenario(scenario)
 
 
@@ -51,7 +51,8 @@ def generate(problem: Problem, out: str | Path, solver: str = "cgmres",
              single_precision: bool = False, **overrides) -> Generated:
     """Emit the solver folder for `problem` into `out`. With a compiled reference the folder
     tracks `scenario` (default: the problem's first)."""
-    module, preset, options, sc = prepare(problem, solver, preset, scenario, **overrides)
+    module, preset, options, sc = prepare(problem, solver, preset, scenario, single_precision,
+                                          **overrides)
     ocp = OcpFunctions(problem)
     files = module.generated_files(problem, options, ocp, sc, preset, single_precision)
     emit.write_folder(Path(out), files)

@@ -67,6 +67,9 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference-mode", choices=["compiled", "runtime"], default=None,
                    help="reference compiled into the C, or supplied at run time "
                         "(default: the problem's)")
+    p.add_argument("--float", action="store_true",
+                   help="single precision: float type, float math and literals throughout "
+                        "(the default of the generated config macro)")
     p.add_argument("--build-dir", default=None, metavar="DIR",
                    help="cache of compiled harnesses (default: $NMPC_CODEGEN_BUILD_DIR or "
                         "~/.cache/nmpc-codegen)")
@@ -152,11 +155,15 @@ def parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
-    r.add_argument("kind", choices=["verification", "oracle", "variants"],
+    r.add_argument("kind", choices=["verification", "oracle", "variants", "firmware"],
                    help="verification: C vs Python and tracking, scenarios x horizons, from the "
                         "scenario's x0 and from the reference; oracle: the C solver against "
                         "IPOPT on the same OCP (MSE, suboptimality); variants: the C/GMRES "
-                        "variants against the oracle (MSE ratio, residual, instructions)")
+                        "variants against the oracle (MSE ratio, residual, instructions); "
+                        "firmware: ARM sizes, float against double, constant time, qemu (the "
+                        "problem plus, with --also, more problems for the float table)")
+    r.add_argument("--also", action="append", default=[], metavar="PROBLEM.py",
+                   help="firmware: more problems for the float against double table")
     r.add_argument("--variants", default=None, metavar="A,B",
                    help="variants to compare (default: all of codegen.solvers.cgmres.VARIANTS)")
     r.add_argument("--offsets", default=None, metavar="V,..;V,..",
@@ -238,7 +245,8 @@ def cmd_build(args) -> int:
     problem = _load(args)
     out = Path(args.output or problem.name)
     note(f"deriving and generating {problem.name} (N = {problem.N}) into {out}/")
-    generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario)
+    generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario,
+                               single_precision=args.float)
     root = _root(args)
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:10]
     lib_dir = root / "library" / f"{problem.name}-{key}"
@@ -269,7 +277,10 @@ def cmd_simulate(args) -> int:
     from .verify import generated_for, run_c, run_summary
     problem = _load(args)
     root = _root(args)
-    generated = generated_for(problem, args.scenario, args.preset, root)
+    if args.float and args.backend != "c":
+        raise UsageError("--float applies to the C backend (the Python reference is double)")
+    generated = generated_for(problem, args.scenario, args.preset, root,
+                              single_precision=args.float)
     settings = _settings(generated.problem, args)
     if args.backend == "c":
         note("building the C harness and running the closed loop")
@@ -312,6 +323,8 @@ def _write_csv(problem, traj, path) -> None:
 def cmd_verify(args) -> int:
     from .verify import verify
     problem = _load(args)
+    if args.float:
+        return _verify_float(problem, args)
     note("generating, compiling the solver and the harness (cached), running both closed loops")
     report = verify(problem, args.scenario, args.preset, args.duration, args.x0,
                     args.tolerance, _root(args),
@@ -424,7 +437,15 @@ def cmd_report(args) -> int:
     command = "nmpc-codegen " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nmpc-codegen") \
         else f"nmpc-codegen report {args.kind} {args.problem}"
     progress = Progress(f"report {args.kind}")
-    if args.kind == "variants":
+    if args.kind == "firmware":
+        from .loader import load_problem
+        from .reports import firmware_report
+        problems = {problem.name: (problem, [(sc, N) for sc in scenarios for N in horizons])}
+        for path in args.also:
+            other = load_problem(path)
+            problems[other.name] = (other, [(sc, other.N) for sc in other.scenarios])
+        text = firmware_report(problems, _root(args), command, tuple(horizons), progress)
+    elif args.kind == "variants":
         from .solvers.cgmres import VARIANTS
         names = args.variants.split(",") if args.variants else list(VARIANTS)
         for name in names:
@@ -454,6 +475,25 @@ def cmd_report(args) -> int:
     else:
         print(text)
     return 0
+
+
+def _verify_float(problem, args) -> int:
+    """Float C against double C on the same scenario (the Python reference is double, so the
+    1e-8 check does not apply): the float build must track wherever the double one tracks."""
+    from .verify import float_against_double
+    report = float_against_double(problem, args.scenario, args.preset, args.duration, args.x0,
+                                  _root(args))
+    if args.json:
+        print(json.dumps(_jsonable(report), indent=2))
+    else:
+        print(f"verify --float {report['problem']} scenario {report['scenario']} N = "
+              f"{report['horizon']} ({report['preset']} preset, fd_step "
+              f"{report['fd_step_float']:g} in float)")
+        _print_metrics(report["double"], "  double C")
+        _print_metrics(report["float"], "  float C ")
+        print(f"  largest state deviation float - double: {report['max_abs_state_dev']}")
+        print("  PASSED" if report["passed"] else "  FAILED: " + "; ".join(report["failures"]))
+    return 0 if report["passed"] else 1
 
 
 def main(argv=None) -> int:

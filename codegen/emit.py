@@ -27,6 +27,15 @@ _CASADI_MEM = re.compile(r"^(void \w+_release\(int mem\) \{)$", re.M)
 # write are dropped (about a fifth of the instructions of a residual evaluation).
 _CASADI_READ = re.compile(r"=arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0;")
 _CASADI_WRITE = re.compile(r"if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=")
+# Precision-generic model code: C99 math functions through <P>_M(f) (f or f##f for float),
+# floating literals cast to the real type (exact in double, converted at compile time in
+# float: no double arithmetic and no promotion anywhere in a float build).
+MATH_FUNCTIONS = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
+                  "asinh", "acosh", "atanh", "exp", "expm1", "log", "log1p", "log10", "log2",
+                  "sqrt", "cbrt", "pow", "fabs", "floor", "ceil", "fmod", "fmin", "fmax",
+                  "hypot", "erf", "erfc", "copysign", "round", "trunc", "remainder")
+_MATH_CALL = re.compile(r"(?<![\w.])(" + "|".join(MATH_FUNCTIONS) + r")\(")
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][-+]?\d+)?|\d+[eE][-+]?\d+)(?![\w.])")
 
 
 def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> dict[str, str]:
@@ -54,13 +63,37 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
     source = _CASADI_MEM.sub(r"\1\n  (void)mem;", source)
     source = _CASADI_READ.sub(r"=arg[\1][\2];", source)
     source = _CASADI_WRITE.sub(r"res[\1][\2]=", source)
+    source = precision_generic(source, prefix.upper())
+    # Branch-free sign: the same values (sign(-0) is +0, which only meets products and sums),
+    # and an instruction count that does not depend on the data (constant-time updates).
+    source = source.replace("{ return x<0 ? -1 : x>0 ? 1 : x;}",
+                            "{ return (casadi_real)((x > 0) - (x < 0));}")
     source = source.replace(" *   3) user code: owned by the user\n", " *   3) user code: owned by "
                             "the user\n *   Specialized by nmpc-codegen: every argument and "
                             "result must be non-NULL.\n", 1)
+    # The header must not define the unprefixed casadi_real / casadi_int macros: with two
+    # generated headers in one translation unit, the first definition would silently win.
+    header = re.sub(r"#ifndef casadi_(real|int)\n#define casadi_\1 [^\n]*\n#endif\n\n?", "",
+                    header)
+    header = header.replace("casadi_real", f"{prefix}_real").replace("casadi_int", "int")
     guard = f"{prefix.upper()}_{basename.upper()}_H"
     header = (f"#ifndef {guard}\n#define {guard}\n#include \"{prefix}_config.h\"\n"
               + header + f"#endif /* {guard} */\n")
     return {f"{basename}.c": source, f"{basename}.h": header}
+
+
+def precision_generic(source: str, P: str) -> str:
+    """Rewrite CasADi's C so that it computes in <P>_real throughout (see MATH_FUNCTIONS)."""
+    out = []
+    for line in source.splitlines(keepends=True):
+        stripped = line.lstrip()
+        if stripped.startswith(("/*", "*", "//", "#")):
+            out.append(line)  # comments and preprocessor lines carry versions, not math
+            continue
+        line = _MATH_CALL.sub(lambda m: f"{P}_M({m.group(1)})(", line)
+        line = _FLOAT_LITERAL.sub(lambda m: f"((casadi_real){m.group(1)})", line)
+        out.append(line)
+    return "".join(out)
 
 
 def casadi_work_sizes(functions: list[ca.Function]) -> dict[str, int]:
@@ -79,7 +112,7 @@ def c_real(value: float) -> str:
     if math.isnan(value):
         raise ValueError("NaN constant in generated code")
     if math.isinf(value):
-        return "INFINITY" if value > 0 else "(-INFINITY)"
+        return "R(INFINITY)" if value > 0 else "(-R(INFINITY))"
     text = repr(value)
     if "e" not in text and "." not in text:
         text += ".0"

@@ -34,9 +34,13 @@ def eigen_prefix() -> str | None:
 class Harness:
     executable: Path
     generated: Generated
+    runner: tuple[str, ...] = ()  # an emulator prefix, e.g. qemu-arm -L <sysroot>
+
+    def command(self, *args) -> list[str]:
+        return [*self.runner, str(self.executable), *map(str, args)]
 
     def info(self) -> dict:
-        out = subprocess.run([str(self.executable), "--info"], capture_output=True, text=True,
+        out = subprocess.run(self.command("--info"), capture_output=True, text=True,
                              check=True).stdout
         return {k: int(v) for k, v in (line.split() for line in out.splitlines())}
 
@@ -52,7 +56,7 @@ class Harness:
     def _run(self, config: dict, work: Path) -> None:
         cfg = work / "run.cfg"
         self._write_config(config, cfg)
-        proc = subprocess.run([str(self.executable), str(cfg)], capture_output=True, text=True)
+        proc = subprocess.run(self.command(cfg), capture_output=True, text=True)
         if proc.returncode != 0:
             raise BuildError(f"harness run failed: {proc.stderr.strip() or proc.returncode}")
 
@@ -110,8 +114,36 @@ class Harness:
         return np.loadtxt(out, delimiter=",", ndmin=2)
 
 
+ARMHF = {"CMAKE_SYSTEM_NAME": "Linux", "CMAKE_SYSTEM_PROCESSOR": "arm",
+         "CMAKE_C_COMPILER": "arm-linux-gnueabihf-gcc",
+         "CMAKE_CXX_COMPILER": "arm-linux-gnueabihf-g++",
+         "CMAKE_FIND_ROOT_PATH_MODE_PACKAGE": "BOTH"}
+ARMHF_SYSROOT = "/usr/arm-linux-gnueabihf"
+
+
+def armhf_available() -> str | None:
+    """None if the armhf cross compilers and qemu-arm are installed, else what is missing."""
+    import shutil
+    for tool in ("arm-linux-gnueabihf-gcc", "arm-linux-gnueabihf-g++", "qemu-arm"):
+        if not shutil.which(tool):
+            return (f"{tool} not found (apt install gcc-arm-linux-gnueabihf "
+                    "g++-arm-linux-gnueabihf qemu-user)")
+    return None
+
+
+def build_arm_harness(generated: Generated, build_root: Path) -> Harness:
+    """The harness for 32-bit ARM Linux (hard float), run under qemu-user."""
+    why = armhf_available()
+    if why:
+        raise BuildError(why)
+    h = build_harness(generated, build_root, toolchain=ARMHF)
+    return Harness(h.executable, generated, ("qemu-arm", "-L", ARMHF_SYSROOT))
+
+
 def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODUCIBLE_FLAGS,
-                  c_compiler: str | None = None, cxx_compiler: str | None = None) -> Harness:
+                  c_compiler: str | None = None, cxx_compiler: str | None = None,
+                  ld_flags: str = "", toolchain: dict | None = None) -> Harness:
+    """`toolchain`: extra CMake definitions (a cross compiler, its sysroot)."""
     """Compile harness/ against the generated folder; reused when nothing changed."""
     pr = generated.problem
     support = generated.solver.harness_files(pr, generated.options, generated.ocp,
@@ -122,7 +154,7 @@ def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODU
     for folder_files in (support, folder, sources):
         for name, text in sorted(folder_files.items()):
             digest.update(name.encode() + b"\0" + text.encode() + b"\0")
-    digest.update(f"{c_flags}|{c_compiler}|{cxx_compiler}".encode())
+    digest.update(f"{c_flags}|{c_compiler}|{cxx_compiler}|{ld_flags}|{toolchain}".encode())
     key = digest.hexdigest()[:16]
     root = Path(build_root) / f"harness-{pr.name}-{key}"
     exe = root / "build" / "nmpc_harness"
@@ -141,6 +173,9 @@ def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODU
             defs["CMAKE_C_COMPILER"] = c_compiler
         if cxx_compiler:
             defs["CMAKE_CXX_COMPILER"] = cxx_compiler
+        if ld_flags:
+            defs["CMAKE_EXE_LINKER_FLAGS"] = ld_flags
+        defs.update(toolchain or {})
         try:
             cmake_build(harness_root(), root / "build", defs, "building the harness")
         except BuildError as exc:

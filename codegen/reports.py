@@ -213,3 +213,132 @@ def variants_table(problem: Problem, variants: list[str], scenarios: list[str],
             lines.append(f"| `{name}` | " + " | ".join(f"{p}/{len(cases)}" for p in per)
                          + f" | {sum(per)}/{len(cases) * len(starts)} | {_fmt(worst)} |")
     return "\n".join(lines + [""])
+
+
+def firmware_report(problems: dict, root: Path, command: str, horizons=(5, 10, 20),
+                    progress=None) -> str:
+    """ARM sizes, float against double, constant time, ARM execution under qemu (docs/
+    firmware.md). problems: name -> (problem, list of (scenario, N) cases)."""
+    import itertools
+
+    import numpy as np
+
+    from .build import generate
+    from .closed_loop import RunSettings, simulate
+    from .firmware import TARGETS, arm_available, arm_size, per_update_instructions
+    from .harness import armhf_available, build_arm_harness, build_harness
+    from .metrics import max_rel_dev
+    from .verify import generated_for, run_c, run_summary
+
+    falcon = next(iter(problems.values()))[0]
+    lines = ["# Firmware fitness", "", f"Produced by `{command}` (nmpc-codegen {__version__}).",
+             "", f"Machine: {machine()}.", ""]
+    # 1. sizes
+    why = arm_available()
+    lines += ["## Code, data and workspace on ARM Cortex-M", ""]
+    if why:
+        lines += [f"Not measured: {why}.", ""]
+    else:
+        lines += [f"`{falcon.name}`, robust preset: the generated folder's objects compiled with "
+                  "arm-none-eabi-gcc (hard float, -ffunction-sections), summed; the workspace is "
+                  "sizeof(<prefix>_workspace) on the target; *image*: .text of a linked firmware "
+                  "(newlib-nano, nosys, --gc-sections) that calls setup, init and update, libm "
+                  "included. Heap/stdio: symbols of malloc/free/printf/... referenced by the "
+                  "objects or the image (must be none).", "",
+                  "| N | target | opt | real | .text | .rodata | .data | .bss | workspace bytes | "
+                  "image .text | heap/stdio |", "|" + "---|" * 11]
+        for N, single in itertools.product(horizons, (True, False)):
+            out = root / "firmware" / f"{falcon.name}-N{N}-{'f32' if single else 'f64'}"
+            generate(falcon.replace(N=N), out, single_precision=single)
+            for target, opt in itertools.product(TARGETS, ("-Os", "-O2")):
+                r = arm_size(out, falcon.name, target, opt, single,
+                             root / "firmware" / "objects" / f"{N}{single}{target}{opt}")
+                lines.append(f"| {N} | {target} | {opt} | {r['precision']} | {r['text']:,} | "
+                             f"{r['rodata']:,} | {r['data']} | {r['bss']} | "
+                             f"{r['workspace_bytes']:,} | {r['firmware_text']:,} | "
+                             f"{', '.join(r['forbidden_symbols']) or 'none'} |")
+        lines.append("")
+    # 2. float against double
+    lines += ["## Single against double precision (x86-64 harness)", "",
+              "The float build (`--float`: float type, float math, float literals everywhere; "
+              "-Wdouble-promotion -Wfloat-conversion -Werror clean) against the double build, "
+              "both in closed loop from each scenario's x0. The float build's forward-difference "
+              "step is 0.2 sqrt(eps_float) times the input scale (see cgmres.py).", "",
+              "| problem | case | double MSE X / Y | float MSE X / Y | float / double (worst) | "
+              "tracked double / float | largest state deviation |", "|" + "---|" * 7]
+    for name, (problem, cases) in problems.items():
+        for sc, N in cases:
+            pr = problem.replace(N=N)
+            runs = {}
+            for single in (False, True):
+                g = generated_for(pr, sc, "robust", root, single_precision=single)
+                runs[single] = run_c(g, RunSettings.from_scenario(pr, g.scenario), root)
+            s64, s32 = run_summary(pr, runs[False]), run_summary(pr, runs[True])
+            labels = [lab for lab, *_ in pr.tracking][:2]
+            ratio = max(s32["mse"][k] / s64["mse"][k] for k in labels)
+            dev = np.max(np.abs(runs[True].x - runs[False].x))
+            lines.append(f"| {name} | {sc} N={N} | "
+                         + " / ".join(_fmt(s64["mse"][k]) for k in labels) + " | "
+                         + " / ".join(_fmt(s32["mse"][k]) for k in labels)
+                         + f" | {ratio:.3f} | {'yes' if s64['tracked'] else 'no'} / "
+                         f"{'yes' if s32['tracked'] else 'no'} | {_fmt(dev)} |")
+            if progress:
+                progress(1, 1)
+    lines.append("")
+    # 3. constant time
+    lines += ["## Constant time: instructions of every update", "",
+              "valgrind --tool=callgrind, one dump per call of <prefix>_update, over whole closed "
+              "loops of 40 s (N = 10, robust) from each scenario's x0 and from perturbed starts. "
+              "*generated code*: the update without the libm functions it calls; *libm*: glibc's "
+              "sin/cos/atan2/sqrt/log, whose cost depends on the argument (range reduction).", "",
+              "| run | updates | total min / median / max | spread | generated code min / "
+              "max | spread | libm min / max |", "|" + "---|" * 7]
+    offsets = {"x0": None, "x_d(0)+[0.5,-0.5,1,0,0,0]": [0.5, -0.5, 1.0, 0, 0, 0],
+               "x_d(0)+[0.3,0.3,3,0,0,0]": [0.3, 0.3, 3.0, 0, 0, 0]}
+    from .closed_loop import reference_state
+    for sc in falcon.scenarios:
+        g = generated_for(falcon, sc, "robust", root)
+        h = build_harness(g, root)
+        for label, off in offsets.items():
+            x0 = None if off is None else reference_state(falcon, falcon.scenario(sc), 0.0) + off
+            total, libm = per_update_instructions(
+                h, RunSettings.from_scenario(falcon, g.scenario, x0=x0),
+                root / "constant_time" / f"{sc}-{label}")
+            own = total - libm
+            lines.append(f"| {sc}, {label} | {total.size} | {total.min():,.0f} / "
+                         f"{np.median(total):,.0f} / {total.max():,.0f} | "
+                         f"{(total.max() - total.min()) / np.median(total):.2%} | "
+                         f"{own.min():,.0f} / {own.max():,.0f} | "
+                         f"{(own.max() - own.min()) / np.median(own):.2%} | "
+                         f"{libm.min():,.0f} / {libm.max():,.0f} |")
+    lines.append("")
+    # 4. ARM execution
+    lines += ["## ARM execution (qemu-user)", ""]
+    why = armhf_available()
+    if why:
+        lines += [f"Not measured: {why}.", ""]
+    else:
+        lines += ["The harness and the generated C cross-compiled with arm-linux-gnueabihf "
+                  "(32-bit ARM, hard float, -O2 -ffp-contract=off) and run under qemu-arm, "
+                  "against the x86-64 build of the same folder.", "",
+                  "| case | real | closed loop: max relative state deviation ARM / x86 | replay "
+                  "ARM / Python: max (median) relative deviation per step |", "|---|---|---|---|"]
+        for sc, single in itertools.product(falcon.scenarios, (False, True)):
+            g = generated_for(falcon, sc, "robust", root, single_precision=single)
+            st = RunSettings.from_scenario(falcon, g.scenario)
+            ha = build_arm_harness(g, root)
+            work = root / "runs" / "arm" / f"{sc}-{single}"
+            work.mkdir(parents=True, exist_ok=True)
+            arm, x86 = ha.closed_loop(st, work), run_c(g, st, root)
+            replay = "-"
+            if not single:
+                py = simulate(falcon, g.controller(), st, g.ocp, record_solution=True)
+                rep = ha.replay(st, py.replay_trace(), work)
+                n = falcon.N * falcon.nu
+                d = (np.max(np.abs(rep[:, 3:3 + n] - py.solution[:, :n]), axis=1)
+                     / np.max(np.abs(py.solution[:, :n]), axis=1))
+                replay = f"{d.max():.2g} ({np.median(d):.2g})"
+            lines.append(f"| {sc} N={falcon.N} | {'float' if single else 'double'} | "
+                         f"{max_rel_dev(arm.x, x86.x):.2g} | {replay} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -129,3 +129,27 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         "generated": str(generated.path), "c_csv": c.meta.get("csv"), **extra,
         "_runs": runs,
     }
+
+
+def float_against_double(problem: Problem, scenario=None, preset=None, duration=None, x0=None,
+                         root: Path | None = None) -> dict:
+    """The float C closed loop next to the double C closed loop of the same scenario."""
+    root = Path(root or cache_dir())
+    runs, summaries, gens = {}, {}, {}
+    for label, single in (("double", False), ("float", True)):
+        gens[label] = generated_for(problem, scenario, preset, root, single_precision=single)
+        settings = RunSettings.from_scenario(gens[label].problem, gens[label].scenario,
+                                             duration, x0)
+        runs[label] = run_c(gens[label], settings, root)
+        summaries[label] = run_summary(gens[label].problem, runs[label])
+    dev = np.max(np.abs(runs["float"].x - runs["double"].x), axis=0)
+    failures = []
+    if summaries["double"]["tracked"] and not summaries["float"]["tracked"]:
+        failures.append("the float build loses track where the double build tracks")
+    pr = gens["double"].problem
+    return {"problem": pr.name, "scenario": settings.scenario, "horizon": pr.N,
+            "preset": gens["double"].preset, "fd_step_float": gens["float"].options.fd_step,
+            "double": summaries["double"], "float": summaries["float"],
+            "max_abs_state_dev": {n: float(v) for n, v in zip(pr.state_names, dev)},
+            "passed": not failures, "failures": failures,
+            "_runs": {"double C": runs["double"], "float C": runs["float"]}}

@@ -175,7 +175,22 @@ VARIANTS = {
 }
 
 
-def options_for(problem: Problem, preset: str | None = None, **overrides) -> CGMRESOptions:
+FLOAT_EPS = 1.1920929e-07
+
+
+def float_fd_step(problem: Problem) -> float:
+    """Forward-difference step for single precision: 0.2 sqrt(eps_float) times the input
+    scale (the largest finite bound); the double default 1e-5 vanishes in float against
+    inputs of hundreds. Measured on the 9 Falcon cases (docs/firmware.md): steps of 0.02 to
+    0.05 N track all 9 within 1.05x / 1.11x of the double build's MSE; 0.01 and below lose a
+    case to rounding noise, 0.17 (sqrt(eps) times the scale) to truncation error."""
+    scale = max([max(abs(b) for b in (i.lower, i.upper) if math.isfinite(b))
+                 for i in problem.input_specs if i.bounded] or [1.0])
+    return float(f"{0.2 * math.sqrt(FLOAT_EPS) * max(scale, 1.0):.2g}")
+
+
+def options_for(problem: Problem, preset: str | None = None, single_precision: bool = False,
+                **overrides) -> CGMRESOptions:
     name = preset or DEFAULT_PRESET
     if name not in PRESETS:
         raise UsageError(f"unknown preset {name!r} for the cgmres solver; choose one of "
@@ -183,6 +198,8 @@ def options_for(problem: Problem, preset: str | None = None, **overrides) -> CGM
     opts = PRESETS[name]
     known = {f.name for f in fields(CGMRESOptions)}
     merged = {**problem.solver_options, **overrides}
+    if single_precision and "fd_step" not in merged:
+        merged["fd_step"] = float_fd_step(problem)
     for key in merged:
         if key not in known:
             raise ProblemError(f"unknown cgmres solver option {key!r}; known: "
@@ -771,7 +788,9 @@ def harness_files(problem: Problem, options: CGMRESOptions, ocp: OcpFunctions,
     files = emit.casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
     files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
                                       f"#define {p.upper()}_HARNESS_CONFIG_H\n"
-                                      f"typedef double {p}_harness_real;\n#endif\n")
+                                      f"#include <math.h>\n"
+                                      f"typedef double {p}_harness_real;\n"
+                                      f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
     ctx = _context(problem, options, "")
     ctx["support_sizes"] = emit.casadi_work_sizes(functions)
     files["harness_adapter.hpp"] = emit.render(emit.environment(TEMPLATES),

@@ -49,11 +49,11 @@ casadi_real casadi_fabs(casadi_real x) {
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
 #else
-  return fabs(x);
+  return FALCON_CGMRES_M(fabs)(x);
 #endif
 }
 
-casadi_real casadi_sign(casadi_real x) { return x<0 ? -1 : x>0 ? 1 : x;}
+casadi_real casadi_sign(casadi_real x) { return (casadi_real)((x > 0) - (x < 0));}
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
@@ -475,7 +475,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a146=arg[2][63];
   a142=(a142-a146);
   a000=(a000*a142);
-  a000=(2.*a000);
+  a000=(((casadi_real)2.)*a000);
   a142=arg[5][14];
   a146=(a016*a127);
   a147=(a146*a133);
@@ -493,7 +493,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a151=arg[2][65];
   a147=(a147-a151);
   a142=(a142*a147);
-  a142=(2.*a142);
+  a142=(((casadi_real)2.)*a142);
   a147=(a142/a021);
   a151=(a133*a147);
   a151=(a016*a151);
@@ -514,7 +514,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a158=arg[2][64];
   a155=(a155-a158);
   a152=(a152*a155);
-  a152=(2.*a152);
+  a152=(((casadi_real)2.)*a152);
   a155=(a152/a003);
   a158=(a138*a155);
   a158=(a010*a158);
@@ -548,74 +548,74 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a164=(a163+a164);
   a165=(a002*a123);
   a165=(a164+a165);
-  a166=sin(a165);
+  a166=FALCON_CGMRES_M(sin)(a165);
   a167=arg[5][10];
   a168=arg[1][1];
-  a169=sin(a144);
+  a169=FALCON_CGMRES_M(sin)(a144);
   a170=(a001*a169);
-  a144=cos(a144);
+  a144=FALCON_CGMRES_M(cos)(a144);
   a171=(a004*a144);
   a170=(a170+a171);
   a170=(a002*a170);
   a168=(a168+a170);
-  a170=sin(a006);
+  a170=FALCON_CGMRES_M(sin)(a006);
   a171=(a005*a170);
-  a006=cos(a006);
+  a006=FALCON_CGMRES_M(cos)(a006);
   a172=(a012*a006);
   a171=(a171+a172);
   a171=(a002*a171);
   a168=(a168+a171);
-  a171=sin(a158);
+  a171=FALCON_CGMRES_M(sin)(a158);
   a172=(a022*a171);
-  a173=cos(a158);
+  a173=FALCON_CGMRES_M(cos)(a158);
   a174=(a028*a173);
   a172=(a172+a174);
   a172=(a002*a172);
   a172=(a168+a172);
-  a174=sin(a143);
+  a174=FALCON_CGMRES_M(sin)(a143);
   a175=(a037*a174);
-  a176=cos(a143);
+  a176=FALCON_CGMRES_M(cos)(a143);
   a177=(a043*a176);
   a175=(a175+a177);
   a175=(a002*a175);
   a175=(a172+a175);
-  a177=sin(a160);
+  a177=FALCON_CGMRES_M(sin)(a160);
   a178=(a052*a177);
-  a179=cos(a160);
+  a179=FALCON_CGMRES_M(cos)(a160);
   a180=(a058*a179);
   a178=(a178+a180);
   a178=(a002*a178);
   a178=(a175+a178);
-  a180=sin(a161);
+  a180=FALCON_CGMRES_M(sin)(a161);
   a181=(a067*a180);
-  a182=cos(a161);
+  a182=FALCON_CGMRES_M(cos)(a161);
   a183=(a073*a182);
   a181=(a181+a183);
   a181=(a002*a181);
   a181=(a178+a181);
-  a183=sin(a162);
+  a183=FALCON_CGMRES_M(sin)(a162);
   a184=(a082*a183);
-  a185=cos(a162);
+  a185=FALCON_CGMRES_M(cos)(a162);
   a186=(a088*a185);
   a184=(a184+a186);
   a184=(a002*a184);
   a184=(a181+a184);
-  a186=sin(a163);
+  a186=FALCON_CGMRES_M(sin)(a163);
   a187=(a097*a186);
-  a188=cos(a163);
+  a188=FALCON_CGMRES_M(cos)(a163);
   a189=(a103*a188);
   a187=(a187+a189);
   a187=(a002*a187);
   a187=(a184+a187);
-  a189=sin(a164);
+  a189=FALCON_CGMRES_M(sin)(a164);
   a190=(a112*a189);
-  a191=cos(a164);
+  a191=FALCON_CGMRES_M(cos)(a164);
   a192=(a118*a191);
   a190=(a190+a192);
   a190=(a002*a190);
   a190=(a187+a190);
   a192=(a127*a166);
-  a193=cos(a165);
+  a193=FALCON_CGMRES_M(cos)(a165);
   a194=(a133*a193);
   a192=(a192+a194);
   a192=(a002*a192);
@@ -623,7 +623,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a194=arg[2][61];
   a192=(a192-a194);
   a167=(a167*a192);
-  a167=(2.*a167);
+  a167=(((casadi_real)2.)*a167);
   a192=(a166*a167);
   a151=(a151+a192);
   a192=arg[5][9];
@@ -681,14 +681,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a199=arg[2][60];
   a198=(a198-a199);
   a192=(a192*a198);
-  a192=(2.*a192);
+  a192=(((casadi_real)2.)*a192);
   a198=(a193*a192);
   a151=(a151+a198);
   a198=arg[5][3];
   a199=arg[2][57];
   a199=(a127-a199);
   a199=(a198*a199);
-  a199=(2.*a199);
+  a199=(((casadi_real)2.)*a199);
   a151=(a151+a199);
   a151=(a002*a151);
   a000=(a000+a151);
@@ -710,13 +710,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][62];
   a154=(a154-a149);
   a151=(a151*a154);
-  a151=(2.*a151);
+  a151=(((casadi_real)2.)*a151);
   a136=(a136+a151);
   a154=arg[5][5];
   a149=arg[2][59];
   a149=(a138-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a136=(a136+a149);
   a136=(a002*a136);
   a142=(a142+a136);
@@ -744,7 +744,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a157=arg[2][58];
   a157=(a133-a157);
   a157=(a138*a157);
-  a157=(2.*a157);
+  a157=(((casadi_real)2.)*a157);
   a146=(a146+a157);
   a146=(a002*a146);
   a152=(a152+a146);
@@ -766,7 +766,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a157=arg[2][55];
   a190=(a190-a157);
   a190=(a129*a190);
-  a190=(2.*a190);
+  a190=(((casadi_real)2.)*a190);
   a190=(a002*a190);
   a190=(a167+a190);
   a157=(a189*a190);
@@ -775,7 +775,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a128=arg[2][54];
   a197=(a197-a128);
   a197=(a157*a197);
-  a197=(2.*a197);
+  a197=(((casadi_real)2.)*a197);
   a197=(a002*a197);
   a197=(a192+a197);
   a128=(a191*a197);
@@ -783,7 +783,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a128=arg[2][51];
   a128=(a112-a128);
   a128=(a198*a128);
-  a128=(2.*a128);
+  a128=(((casadi_real)2.)*a128);
   a149=(a149+a128);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -814,7 +814,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a127=arg[2][56];
   a165=(a165-a127);
   a165=(a166*a165);
-  a165=(2.*a165);
+  a165=(((casadi_real)2.)*a165);
   a149=(a149+a165);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -822,7 +822,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][53];
   a149=(a123-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a121=(a121+a149);
   a121=(a002*a121);
   a142=(a142+a121);
@@ -849,7 +849,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a123=arg[2][52];
   a123=(a118-a123);
   a123=(a138*a123);
-  a123=(2.*a123);
+  a123=(((casadi_real)2.)*a123);
   a137=(a137+a123);
   a137=(a002*a137);
   a152=(a152+a137);
@@ -870,7 +870,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a114=arg[2][49];
   a187=(a187-a114);
   a187=(a129*a187);
-  a187=(2.*a187);
+  a187=(((casadi_real)2.)*a187);
   a187=(a002*a187);
   a187=(a190+a187);
   a114=(a186*a187);
@@ -878,7 +878,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a114=arg[2][48];
   a196=(a196-a114);
   a196=(a157*a196);
-  a196=(2.*a196);
+  a196=(((casadi_real)2.)*a196);
   a196=(a002*a196);
   a196=(a197+a196);
   a114=(a188*a196);
@@ -886,7 +886,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a114=arg[2][45];
   a114=(a097-a114);
   a114=(a198*a114);
-  a114=(2.*a114);
+  a114=(((casadi_real)2.)*a114);
   a149=(a149+a114);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -916,7 +916,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a189=arg[2][50];
   a164=(a164-a189);
   a164=(a166*a164);
-  a164=(2.*a164);
+  a164=(((casadi_real)2.)*a164);
   a149=(a149+a164);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -924,7 +924,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][47];
   a149=(a108-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a106=(a106+a149);
   a106=(a002*a106);
   a142=(a142+a106);
@@ -951,7 +951,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a108=arg[2][46];
   a108=(a103-a108);
   a108=(a138*a108);
-  a108=(2.*a108);
+  a108=(((casadi_real)2.)*a108);
   a122=(a122+a108);
   a122=(a002*a122);
   a152=(a152+a122);
@@ -972,7 +972,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a099=arg[2][43];
   a184=(a184-a099);
   a184=(a129*a184);
-  a184=(2.*a184);
+  a184=(((casadi_real)2.)*a184);
   a184=(a002*a184);
   a184=(a187+a184);
   a099=(a183*a184);
@@ -980,7 +980,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a099=arg[2][42];
   a195=(a195-a099);
   a195=(a157*a195);
-  a195=(2.*a195);
+  a195=(((casadi_real)2.)*a195);
   a195=(a002*a195);
   a195=(a196+a195);
   a099=(a185*a195);
@@ -988,7 +988,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a099=arg[2][39];
   a099=(a082-a099);
   a099=(a198*a099);
-  a099=(2.*a099);
+  a099=(((casadi_real)2.)*a099);
   a149=(a149+a099);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -1018,7 +1018,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a186=arg[2][44];
   a163=(a163-a186);
   a163=(a166*a163);
-  a163=(2.*a163);
+  a163=(((casadi_real)2.)*a163);
   a149=(a149+a163);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -1026,7 +1026,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][41];
   a149=(a093-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a091=(a091+a149);
   a091=(a002*a091);
   a142=(a142+a091);
@@ -1053,7 +1053,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a093=arg[2][40];
   a093=(a088-a093);
   a093=(a138*a093);
-  a093=(2.*a093);
+  a093=(((casadi_real)2.)*a093);
   a107=(a107+a093);
   a107=(a002*a107);
   a152=(a152+a107);
@@ -1074,7 +1074,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a084=arg[2][37];
   a181=(a181-a084);
   a181=(a129*a181);
-  a181=(2.*a181);
+  a181=(((casadi_real)2.)*a181);
   a181=(a002*a181);
   a181=(a184+a181);
   a084=(a180*a181);
@@ -1082,7 +1082,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a084=arg[2][36];
   a144=(a144-a084);
   a144=(a157*a144);
-  a144=(2.*a144);
+  a144=(((casadi_real)2.)*a144);
   a144=(a002*a144);
   a144=(a195+a144);
   a084=(a182*a144);
@@ -1090,7 +1090,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a084=arg[2][33];
   a084=(a067-a084);
   a084=(a198*a084);
-  a084=(2.*a084);
+  a084=(((casadi_real)2.)*a084);
   a149=(a149+a084);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -1120,7 +1120,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a183=arg[2][38];
   a162=(a162-a183);
   a162=(a166*a162);
-  a162=(2.*a162);
+  a162=(((casadi_real)2.)*a162);
   a149=(a149+a162);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -1128,7 +1128,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][35];
   a149=(a078-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a076=(a076+a149);
   a076=(a002*a076);
   a142=(a142+a076);
@@ -1155,7 +1155,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a078=arg[2][34];
   a078=(a073-a078);
   a078=(a138*a078);
-  a078=(2.*a078);
+  a078=(((casadi_real)2.)*a078);
   a092=(a092+a078);
   a092=(a002*a092);
   a152=(a152+a092);
@@ -1176,7 +1176,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a069=arg[2][31];
   a178=(a178-a069);
   a178=(a129*a178);
-  a178=(2.*a178);
+  a178=(((casadi_real)2.)*a178);
   a178=(a002*a178);
   a178=(a181+a178);
   a069=(a177*a178);
@@ -1184,7 +1184,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a069=arg[2][30];
   a169=(a169-a069);
   a169=(a157*a169);
-  a169=(2.*a169);
+  a169=(((casadi_real)2.)*a169);
   a169=(a002*a169);
   a169=(a144+a169);
   a069=(a179*a169);
@@ -1192,7 +1192,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a069=arg[2][27];
   a069=(a052-a069);
   a069=(a198*a069);
-  a069=(2.*a069);
+  a069=(((casadi_real)2.)*a069);
   a149=(a149+a069);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -1222,7 +1222,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a180=arg[2][32];
   a161=(a161-a180);
   a161=(a166*a161);
-  a161=(2.*a161);
+  a161=(((casadi_real)2.)*a161);
   a149=(a149+a161);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -1230,7 +1230,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][29];
   a149=(a063-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a061=(a061+a149);
   a061=(a002*a061);
   a142=(a142+a061);
@@ -1257,7 +1257,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a063=arg[2][28];
   a063=(a058-a063);
   a063=(a138*a063);
-  a063=(2.*a063);
+  a063=(((casadi_real)2.)*a063);
   a077=(a077+a063);
   a077=(a002*a077);
   a152=(a152+a077);
@@ -1278,7 +1278,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a054=arg[2][25];
   a175=(a175-a054);
   a175=(a129*a175);
-  a175=(2.*a175);
+  a175=(((casadi_real)2.)*a175);
   a175=(a002*a175);
   a175=(a178+a175);
   a054=(a174*a175);
@@ -1286,7 +1286,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a054=arg[2][24];
   a004=(a004-a054);
   a004=(a157*a004);
-  a004=(2.*a004);
+  a004=(((casadi_real)2.)*a004);
   a004=(a002*a004);
   a004=(a169+a004);
   a054=(a176*a004);
@@ -1294,7 +1294,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a054=arg[2][21];
   a054=(a037-a054);
   a054=(a198*a054);
-  a054=(2.*a054);
+  a054=(((casadi_real)2.)*a054);
   a149=(a149+a054);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -1324,7 +1324,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a177=arg[2][26];
   a160=(a160-a177);
   a160=(a166*a160);
-  a160=(2.*a160);
+  a160=(((casadi_real)2.)*a160);
   a149=(a149+a160);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -1332,7 +1332,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][23];
   a149=(a048-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a046=(a046+a149);
   a046=(a002*a046);
   a142=(a142+a046);
@@ -1359,7 +1359,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a048=arg[2][22];
   a048=(a043-a048);
   a048=(a138*a048);
-  a048=(2.*a048);
+  a048=(((casadi_real)2.)*a048);
   a062=(a062+a048);
   a062=(a002*a062);
   a152=(a152+a062);
@@ -1380,7 +1380,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a039=arg[2][19];
   a172=(a172-a039);
   a172=(a129*a172);
-  a172=(2.*a172);
+  a172=(((casadi_real)2.)*a172);
   a172=(a002*a172);
   a172=(a175+a172);
   a039=(a171*a172);
@@ -1388,7 +1388,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a039=arg[2][18];
   a001=(a001-a039);
   a001=(a157*a001);
-  a001=(2.*a001);
+  a001=(((casadi_real)2.)*a001);
   a001=(a002*a001);
   a001=(a004+a001);
   a039=(a173*a001);
@@ -1396,7 +1396,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a039=arg[2][15];
   a039=(a022-a039);
   a039=(a198*a039);
-  a039=(2.*a039);
+  a039=(((casadi_real)2.)*a039);
   a149=(a149+a039);
   a149=(a002*a149);
   a000=(a000+a149);
@@ -1426,7 +1426,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a174=arg[2][20];
   a143=(a143-a174);
   a143=(a166*a143);
-  a143=(2.*a143);
+  a143=(((casadi_real)2.)*a143);
   a149=(a149+a143);
   a149=(a002*a149);
   a151=(a151+a149);
@@ -1434,7 +1434,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a149=arg[2][17];
   a149=(a033-a149);
   a149=(a154*a149);
-  a149=(2.*a149);
+  a149=(((casadi_real)2.)*a149);
   a031=(a031+a149);
   a031=(a002*a031);
   a142=(a142+a031);
@@ -1461,7 +1461,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a033=arg[2][16];
   a033=(a028-a033);
   a033=(a138*a033);
-  a033=(2.*a033);
+  a033=(((casadi_real)2.)*a033);
   a047=(a047+a033);
   a047=(a002*a047);
   a152=(a152+a047);
@@ -1482,7 +1482,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a007=arg[2][13];
   a168=(a168-a007);
   a129=(a129*a168);
-  a129=(2.*a129);
+  a129=(((casadi_real)2.)*a129);
   a129=(a002*a129);
   a129=(a172+a129);
   a168=(a170*a129);
@@ -1490,7 +1490,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a168=arg[2][12];
   a194=(a194-a168);
   a157=(a157*a194);
-  a157=(2.*a157);
+  a157=(((casadi_real)2.)*a157);
   a157=(a002*a157);
   a157=(a001+a157);
   a194=(a006*a157);
@@ -1498,7 +1498,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a194=arg[2][9];
   a005=(a005-a194);
   a198=(a198*a005);
-  a198=(2.*a198);
+  a198=(((casadi_real)2.)*a198);
   a016=(a016+a198);
   a016=(a002*a016);
   a000=(a000+a016);
@@ -1528,7 +1528,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a170=arg[2][10];
   a012=(a012-a170);
   a138=(a138*a012);
-  a138=(2.*a138);
+  a138=(((casadi_real)2.)*a138);
   a032=(a032+a138);
   a032=(a002*a032);
   a152=(a152+a032);
@@ -1564,7 +1564,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a171=arg[2][14];
   a158=(a158-a171);
   a166=(a166*a158);
-  a166=(2.*a166);
+  a166=(((casadi_real)2.)*a166);
   a152=(a152+a166);
   a152=(a002*a152);
   a151=(a151+a152);
@@ -1572,7 +1572,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a151=arg[2][11];
   a017=(a017-a151);
   a154=(a154*a017);
-  a154=(2.*a154);
+  a154=(((casadi_real)2.)*a154);
   a015=(a015+a154);
   a002=(a002*a015);
   a142=(a142+a002);
@@ -1794,10 +1794,10 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a002=arg[3][0];
   a003=arg[1][3];
   a004=arg[1][2];
-  a005=cos(a004);
+  a005=FALCON_CGMRES_M(cos)(a004);
   a006=(a003*a005);
   a007=arg[1][4];
-  a008=sin(a004);
+  a008=FALCON_CGMRES_M(sin)(a004);
   a009=(a007*a008);
   a006=(a006-a009);
   a006=(a002*a006);
@@ -1822,7 +1822,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a010=(a003+a010);
   a016=(a002*a011);
   a016=(a004+a016);
-  a017=cos(a016);
+  a017=FALCON_CGMRES_M(cos)(a016);
   a018=(a010*a017);
   a019=arg[0][1];
   a020=(a015*a003);
@@ -1839,7 +1839,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a020=(a020/a009);
   a020=(a002*a020);
   a020=(a007+a020);
-  a023=sin(a016);
+  a023=FALCON_CGMRES_M(sin)(a016);
   a024=(a020*a023);
   a018=(a018-a024);
   a018=(a002*a018);
@@ -1876,7 +1876,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a024=(a010+a024);
   a032=(a002*a026);
   a032=(a016+a032);
-  a033=cos(a032);
+  a033=FALCON_CGMRES_M(cos)(a032);
   a034=(a024*a033);
   a035=arg[0][4];
   a036=(a015*a010);
@@ -1891,7 +1891,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a036=(a036/a009);
   a036=(a002*a036);
   a036=(a020+a036);
-  a037=sin(a032);
+  a037=FALCON_CGMRES_M(sin)(a032);
   a038=(a036*a037);
   a034=(a034-a038);
   a034=(a002*a034);
@@ -1924,7 +1924,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a038=(a024+a038);
   a042=(a002*a039);
   a042=(a032+a042);
-  a043=cos(a042);
+  a043=FALCON_CGMRES_M(cos)(a042);
   a044=(a038*a043);
   a045=arg[0][7];
   a046=(a015*a024);
@@ -1939,7 +1939,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a046=(a046/a009);
   a046=(a002*a046);
   a046=(a036+a046);
-  a047=sin(a042);
+  a047=FALCON_CGMRES_M(sin)(a042);
   a048=(a046*a047);
   a044=(a044-a048);
   a044=(a002*a044);
@@ -1972,7 +1972,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a048=(a038+a048);
   a052=(a002*a049);
   a052=(a042+a052);
-  a053=cos(a052);
+  a053=FALCON_CGMRES_M(cos)(a052);
   a054=(a048*a053);
   a055=arg[0][10];
   a056=(a015*a038);
@@ -1987,7 +1987,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a056=(a056/a009);
   a056=(a002*a056);
   a056=(a046+a056);
-  a057=sin(a052);
+  a057=FALCON_CGMRES_M(sin)(a052);
   a058=(a056*a057);
   a054=(a054-a058);
   a054=(a002*a054);
@@ -2020,7 +2020,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a058=(a048+a058);
   a062=(a002*a059);
   a062=(a052+a062);
-  a063=cos(a062);
+  a063=FALCON_CGMRES_M(cos)(a062);
   a064=(a058*a063);
   a065=arg[0][13];
   a066=(a015*a048);
@@ -2035,7 +2035,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a066=(a066/a009);
   a066=(a002*a066);
   a066=(a056+a066);
-  a067=sin(a062);
+  a067=FALCON_CGMRES_M(sin)(a062);
   a068=(a066*a067);
   a064=(a064-a068);
   a064=(a002*a064);
@@ -2068,7 +2068,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a068=(a058+a068);
   a072=(a002*a069);
   a072=(a062+a072);
-  a073=cos(a072);
+  a073=FALCON_CGMRES_M(cos)(a072);
   a074=(a068*a073);
   a075=arg[0][16];
   a076=(a015*a058);
@@ -2083,7 +2083,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a076=(a076/a009);
   a076=(a002*a076);
   a076=(a066+a076);
-  a077=sin(a072);
+  a077=FALCON_CGMRES_M(sin)(a072);
   a078=(a076*a077);
   a074=(a074-a078);
   a074=(a002*a074);
@@ -2116,7 +2116,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a078=(a068+a078);
   a082=(a002*a079);
   a082=(a072+a082);
-  a083=cos(a082);
+  a083=FALCON_CGMRES_M(cos)(a082);
   a084=(a078*a083);
   a085=arg[0][19];
   a086=(a015*a068);
@@ -2131,7 +2131,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a086=(a086/a009);
   a086=(a002*a086);
   a086=(a076+a086);
-  a087=sin(a082);
+  a087=FALCON_CGMRES_M(sin)(a082);
   a088=(a086*a087);
   a084=(a084-a088);
   a084=(a002*a084);
@@ -2164,7 +2164,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a088=(a078+a088);
   a092=(a002*a089);
   a092=(a082+a092);
-  a093=cos(a092);
+  a093=FALCON_CGMRES_M(cos)(a092);
   a094=(a088*a093);
   a095=arg[0][22];
   a096=(a015*a078);
@@ -2179,7 +2179,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a096=(a096/a009);
   a096=(a002*a096);
   a096=(a086+a096);
-  a097=sin(a092);
+  a097=FALCON_CGMRES_M(sin)(a092);
   a098=(a096*a097);
   a094=(a094-a098);
   a094=(a002*a094);
@@ -2212,7 +2212,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a098=(a088+a098);
   a102=(a002*a099);
   a102=(a092+a102);
-  a103=cos(a102);
+  a103=FALCON_CGMRES_M(cos)(a102);
   a104=(a098*a103);
   a105=arg[0][25];
   a106=(a015*a088);
@@ -2227,7 +2227,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a106=(a106/a009);
   a106=(a002*a106);
   a106=(a096+a106);
-  a107=sin(a102);
+  a107=FALCON_CGMRES_M(sin)(a102);
   a108=(a106*a107);
   a104=(a104-a108);
   a104=(a002*a104);
@@ -2872,30 +2872,30 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15;
-  a00=8.0000000000000004e-01;
-  a01=5.0000000000000000e-01;
+  a00=((casadi_real)8.0000000000000004e-01);
+  a01=((casadi_real)5.0000000000000000e-01);
   a02=arg[0][0];
   a01=(a01*a02);
-  a02=cos(a01);
+  a02=FALCON_CGMRES_M(cos)(a01);
   a03=(a00*a02);
   res[0][0]=a03;
-  a01=sin(a01);
+  a01=FALCON_CGMRES_M(sin)(a01);
   a00=(a00*a01);
   res[0][1]=a00;
-  a04=4.0000000000000002e-01;
+  a04=((casadi_real)4.0000000000000002e-01);
   a05=(a04*a02);
   a04=(a04*a01);
   a06=(-a04);
-  a07=atan2(a05,a06);
+  a07=FALCON_CGMRES_M(atan2)(a05,a06);
   res[0][2]=a07;
   a07=casadi_sq(a04);
   a08=casadi_sq(a05);
   a09=(a07+a08);
-  a10=sqrt(a09);
+  a10=FALCON_CGMRES_M(sqrt)(a09);
   res[0][3]=a10;
-  a11=0.;
+  a11=((casadi_real)0.);
   res[0][4]=a11;
-  a12=2.0000000000000001e-01;
+  a12=((casadi_real)2.0000000000000001e-01);
   a13=(a12*a01);
   a14=(a04*a13);
   a12=(a12*a02);
@@ -2915,12 +2915,12 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a00=(a00*a12);
   a03=(a03*a13);
   a00=(a00-a03);
-  a10=(2.*a10);
+  a10=(((casadi_real)2.)*a10);
   a10=(a00/a10);
   res[1][3]=a10;
   res[1][4]=a11;
   a11=(a13*a12);
-  a10=1.0000000000000001e-01;
+  a10=((casadi_real)1.0000000000000001e-01);
   a02=(a10*a02);
   a04=(a04*a02);
   a11=(a11+a04);

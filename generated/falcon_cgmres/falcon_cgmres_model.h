@@ -12,71 +12,63 @@
 extern "C" {
 #endif
 
-#ifndef casadi_real
-#define casadi_real falcon_cgmres_real
-#endif
-
-#ifndef casadi_int
-#define casadi_int int
-#endif
-
-int falcon_cgmres_residual(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int falcon_cgmres_residual(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
 int falcon_cgmres_residual_checkout(void);
 void falcon_cgmres_residual_release(int mem);
 void falcon_cgmres_residual_incref(void);
 void falcon_cgmres_residual_decref(void);
-casadi_int falcon_cgmres_residual_n_in(void);
-casadi_int falcon_cgmres_residual_n_out(void);
-casadi_real falcon_cgmres_residual_default_in(casadi_int i);
-const char* falcon_cgmres_residual_name_in(casadi_int i);
-const char* falcon_cgmres_residual_name_out(casadi_int i);
-const casadi_int* falcon_cgmres_residual_sparsity_in(casadi_int i);
-const casadi_int* falcon_cgmres_residual_sparsity_out(casadi_int i);
-int falcon_cgmres_residual_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int falcon_cgmres_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int falcon_cgmres_residual_n_in(void);
+int falcon_cgmres_residual_n_out(void);
+falcon_cgmres_real falcon_cgmres_residual_default_in(int i);
+const char* falcon_cgmres_residual_name_in(int i);
+const char* falcon_cgmres_residual_name_out(int i);
+const int* falcon_cgmres_residual_sparsity_in(int i);
+const int* falcon_cgmres_residual_sparsity_out(int i);
+int falcon_cgmres_residual_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int falcon_cgmres_residual_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define falcon_cgmres_residual_SZ_ARG 6
 #define falcon_cgmres_residual_SZ_RES 1
 #define falcon_cgmres_residual_SZ_IW 0
 #define falcon_cgmres_residual_SZ_W 0
-int falcon_cgmres_cost(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int falcon_cgmres_cost(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
 int falcon_cgmres_cost_checkout(void);
 void falcon_cgmres_cost_release(int mem);
 void falcon_cgmres_cost_incref(void);
 void falcon_cgmres_cost_decref(void);
-casadi_int falcon_cgmres_cost_n_in(void);
-casadi_int falcon_cgmres_cost_n_out(void);
-casadi_real falcon_cgmres_cost_default_in(casadi_int i);
-const char* falcon_cgmres_cost_name_in(casadi_int i);
-const char* falcon_cgmres_cost_name_out(casadi_int i);
-const casadi_int* falcon_cgmres_cost_sparsity_in(casadi_int i);
-const casadi_int* falcon_cgmres_cost_sparsity_out(casadi_int i);
-int falcon_cgmres_cost_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int falcon_cgmres_cost_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int falcon_cgmres_cost_n_in(void);
+int falcon_cgmres_cost_n_out(void);
+falcon_cgmres_real falcon_cgmres_cost_default_in(int i);
+const char* falcon_cgmres_cost_name_in(int i);
+const char* falcon_cgmres_cost_name_out(int i);
+const int* falcon_cgmres_cost_sparsity_in(int i);
+const int* falcon_cgmres_cost_sparsity_out(int i);
+int falcon_cgmres_cost_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int falcon_cgmres_cost_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define falcon_cgmres_cost_SZ_ARG 6
 #define falcon_cgmres_cost_SZ_RES 1
 #define falcon_cgmres_cost_SZ_IW 0
 #define falcon_cgmres_cost_SZ_W 0
-int falcon_cgmres_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int falcon_cgmres_reference(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
 int falcon_cgmres_reference_checkout(void);
 void falcon_cgmres_reference_release(int mem);
 void falcon_cgmres_reference_incref(void);
 void falcon_cgmres_reference_decref(void);
-casadi_int falcon_cgmres_reference_n_in(void);
-casadi_int falcon_cgmres_reference_n_out(void);
-casadi_real falcon_cgmres_reference_default_in(casadi_int i);
-const char* falcon_cgmres_reference_name_in(casadi_int i);
-const char* falcon_cgmres_reference_name_out(casadi_int i);
-const casadi_int* falcon_cgmres_reference_sparsity_in(casadi_int i);
-const casadi_int* falcon_cgmres_reference_sparsity_out(casadi_int i);
-int falcon_cgmres_reference_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int falcon_cgmres_reference_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int falcon_cgmres_reference_n_in(void);
+int falcon_cgmres_reference_n_out(void);
+falcon_cgmres_real falcon_cgmres_reference_default_in(int i);
+const char* falcon_cgmres_reference_name_in(int i);
+const char* falcon_cgmres_reference_name_out(int i);
+const int* falcon_cgmres_reference_sparsity_in(int i);
+const int* falcon_cgmres_reference_sparsity_out(int i);
+int falcon_cgmres_reference_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int falcon_cgmres_reference_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define falcon_cgmres_reference_SZ_ARG 1
 #define falcon_cgmres_reference_SZ_RES 2
 #define falcon_cgmres_reference_SZ_IW 0
 #define falcon_cgmres_reference_SZ_W 0
 void falcon_cgmres__casadi_version(int* major, int* minor, int* patch);
-int falcon_cgmres__casadi_int_size(void);
-int falcon_cgmres__casadi_real_size(void);
+int falcon_cgmres__int_size(void);
+int falcon_cgmres__falcon_cgmres_real_size(void);
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

@@ -12,71 +12,63 @@
 extern "C" {
 #endif
 
-#ifndef casadi_real
-#define casadi_real unicycle_real
-#endif
-
-#ifndef casadi_int
-#define casadi_int int
-#endif
-
-int unicycle_residual(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int unicycle_residual(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
 int unicycle_residual_checkout(void);
 void unicycle_residual_release(int mem);
 void unicycle_residual_incref(void);
 void unicycle_residual_decref(void);
-casadi_int unicycle_residual_n_in(void);
-casadi_int unicycle_residual_n_out(void);
-casadi_real unicycle_residual_default_in(casadi_int i);
-const char* unicycle_residual_name_in(casadi_int i);
-const char* unicycle_residual_name_out(casadi_int i);
-const casadi_int* unicycle_residual_sparsity_in(casadi_int i);
-const casadi_int* unicycle_residual_sparsity_out(casadi_int i);
-int unicycle_residual_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int unicycle_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int unicycle_residual_n_in(void);
+int unicycle_residual_n_out(void);
+unicycle_real unicycle_residual_default_in(int i);
+const char* unicycle_residual_name_in(int i);
+const char* unicycle_residual_name_out(int i);
+const int* unicycle_residual_sparsity_in(int i);
+const int* unicycle_residual_sparsity_out(int i);
+int unicycle_residual_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int unicycle_residual_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define unicycle_residual_SZ_ARG 6
 #define unicycle_residual_SZ_RES 1
 #define unicycle_residual_SZ_IW 0
 #define unicycle_residual_SZ_W 0
-int unicycle_cost(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int unicycle_cost(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
 int unicycle_cost_checkout(void);
 void unicycle_cost_release(int mem);
 void unicycle_cost_incref(void);
 void unicycle_cost_decref(void);
-casadi_int unicycle_cost_n_in(void);
-casadi_int unicycle_cost_n_out(void);
-casadi_real unicycle_cost_default_in(casadi_int i);
-const char* unicycle_cost_name_in(casadi_int i);
-const char* unicycle_cost_name_out(casadi_int i);
-const casadi_int* unicycle_cost_sparsity_in(casadi_int i);
-const casadi_int* unicycle_cost_sparsity_out(casadi_int i);
-int unicycle_cost_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int unicycle_cost_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int unicycle_cost_n_in(void);
+int unicycle_cost_n_out(void);
+unicycle_real unicycle_cost_default_in(int i);
+const char* unicycle_cost_name_in(int i);
+const char* unicycle_cost_name_out(int i);
+const int* unicycle_cost_sparsity_in(int i);
+const int* unicycle_cost_sparsity_out(int i);
+int unicycle_cost_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int unicycle_cost_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define unicycle_cost_SZ_ARG 6
 #define unicycle_cost_SZ_RES 1
 #define unicycle_cost_SZ_IW 0
 #define unicycle_cost_SZ_W 0
-int unicycle_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int unicycle_reference(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
 int unicycle_reference_checkout(void);
 void unicycle_reference_release(int mem);
 void unicycle_reference_incref(void);
 void unicycle_reference_decref(void);
-casadi_int unicycle_reference_n_in(void);
-casadi_int unicycle_reference_n_out(void);
-casadi_real unicycle_reference_default_in(casadi_int i);
-const char* unicycle_reference_name_in(casadi_int i);
-const char* unicycle_reference_name_out(casadi_int i);
-const casadi_int* unicycle_reference_sparsity_in(casadi_int i);
-const casadi_int* unicycle_reference_sparsity_out(casadi_int i);
-int unicycle_reference_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int unicycle_reference_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int unicycle_reference_n_in(void);
+int unicycle_reference_n_out(void);
+unicycle_real unicycle_reference_default_in(int i);
+const char* unicycle_reference_name_in(int i);
+const char* unicycle_reference_name_out(int i);
+const int* unicycle_reference_sparsity_in(int i);
+const int* unicycle_reference_sparsity_out(int i);
+int unicycle_reference_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int unicycle_reference_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
 #define unicycle_reference_SZ_ARG 1
 #define unicycle_reference_SZ_RES 2
 #define unicycle_reference_SZ_IW 0
 #define unicycle_reference_SZ_W 0
 void unicycle__casadi_version(int* major, int* minor, int* patch);
-int unicycle__casadi_int_size(void);
-int unicycle__casadi_real_size(void);
+int unicycle__int_size(void);
+int unicycle__unicycle_real_size(void);
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

@@ -1,0 +1,147 @@
+"""Firmware hygiene of the generated C: sanitizers, memcheck, cppcheck, several solvers in
+one binary, C++ compilation, strict float warnings."""
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen.build import generate
+from codegen.closed_loop import RunSettings, simulate
+from codegen.harness import build_harness
+from codegen.loader import load_problem
+from codegen.verify import generated_for
+from conftest import ROOT, compilers
+
+SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=all"
+
+
+def need(tool):
+    if not shutil.which(tool):
+        pytest.fail(f"{tool} is required (.ci/run installs it)")
+
+
+@pytest.fixture(scope="module")
+def unicycle():
+    return load_problem(ROOT / "examples" / "unicycle_cgmres.py")
+
+
+@pytest.mark.parametrize("case", [
+    ("falcon", "circle", 10, "robust", False, "compiled"),
+    ("falcon", "sine", 20, "dissertation", False, "compiled"),   # loses track: stress
+    ("falcon", "eight", 10, "robust", True, "compiled"),          # float
+    ("falcon", "sine", 5, "robust", False, "runtime"),
+    ("unicycle", "eight-fast", 15, "robust", False, "compiled"),
+])
+def test_closed_loops_clean_under_asan_and_ubsan(falcon, unicycle, build_root, case):
+    which, scenario, N, preset, single, mode = case
+    pr = (falcon if which == "falcon" else unicycle).replace(N=N, reference_mode=mode)
+    gen = generated_for(pr, scenario, preset, build_root, single_precision=single)
+    h = build_harness(gen, build_root, c_flags=SANITIZE + " -ffp-contract=off",
+                      ld_flags="-fsanitize=address,undefined")
+    settings = RunSettings.from_scenario(pr, gen.scenario)
+    work = build_root / "asan" / f"{which}-{scenario}-{N}-{preset}-{single}-{mode}"
+    work.mkdir(parents=True, exist_ok=True)
+    run = h.closed_loop(settings, work)  # a sanitizer report makes the harness exit non-zero
+    assert run.t.size == settings.steps(pr.sample_time) + 1
+    assert np.all(np.isfinite(run.u))
+    if not single:  # no fast-math: the instrumented build still agrees with Python exactly
+        py = simulate(pr, gen.controller(), settings, gen.ocp)
+        np.testing.assert_array_equal(run.x, py.x)
+
+
+def test_memcheck_clean(falcon, build_root):
+    need("valgrind")
+    gen = generated_for(falcon, "eight", "robust", build_root)
+    h = build_harness(gen, build_root)
+    work = build_root / "memcheck"
+    work.mkdir(parents=True, exist_ok=True)
+    settings = RunSettings.from_scenario(falcon, gen.scenario, duration=3.0)
+    cfg = work / "run.cfg"
+    h._write_config({"mode": "closed_loop", **h._settings(settings, None, None),
+                     "output": work / "out.csv"}, cfg)
+    proc = subprocess.run(["valgrind", "--error-exitcode=3", "--leak-check=full",
+                           "--errors-for-leak-kinds=definite", str(h.executable), str(cfg)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr
+
+
+@pytest.mark.parametrize("preset", ["robust", "dissertation"])
+def test_cppcheck_clean(falcon, tmp_path, preset):
+    need("cppcheck")
+    out = tmp_path / "gen"
+    generate(falcon, out, preset=preset)
+    folders = [out, ROOT / "generated" / "falcon_cgmres", ROOT / "generated" / "unicycle"]
+    for folder in folders:
+        proc = subprocess.run(["cppcheck", "--enable=warning,portability,performance,style",
+                               "--std=c99", "--error-exitcode=1", "-q", "-I", str(folder),
+                               *map(str, sorted(folder.glob("*.c")))],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+
+
+def test_two_solvers_link_into_one_binary(tmp_path):
+    """Every symbol is prefixed: the Falcon and the unicycle controllers, both headers in one
+    translation unit, link and run side by side."""
+    gens = ROOT / "generated"
+    main = tmp_path / "both.c"
+    main.write_text('''
+#include <stdio.h>
+#include "falcon_cgmres.h"
+#include "unicycle.h"
+static falcon_cgmres_workspace a;
+static unicycle_workspace b;
+int main(void) {
+    double xa[FALCON_CGMRES_NX] = {0.3, 0, 0, 0, 0, 0}, ua[FALCON_CGMRES_NU];
+    double xb[UNICYCLE_NX] = {0.5, -0.5, 0}, ub[UNICYCLE_NU];
+    falcon_cgmres_setup(&a);
+    unicycle_setup(&b);
+    int sa = falcon_cgmres_init(&a, 0.0, xa, ua), sb = unicycle_init(&b, 0.0, xb, ub);
+    sa |= falcon_cgmres_update(&a, 0.1, xa, ua);
+    sb |= unicycle_update(&b, 0.05, xb, ub);
+    printf("%d %d %g %g\\n", sa & FALCON_CGMRES_DIVERGED, sb & UNICYCLE_DIVERGED, ua[0], ub[0]);
+    return 0;
+}
+''')
+    sources = [str(p) for g in ("falcon_cgmres", "unicycle") for p in (gens / g).glob("*.c")]
+    exe = tmp_path / "both"
+    for cc in compilers():
+        proc = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
+                               "-I", str(gens / "falcon_cgmres"), "-I", str(gens / "unicycle"),
+                               str(main), *sources, "-lm", "-o", str(exe)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        run = subprocess.run([str(exe)], capture_output=True, text=True, check=True)
+        assert run.stdout.split()[:2] == ["0", "0"]
+
+
+def test_generated_code_compiles_as_cpp(tmp_path):
+    need("g++")
+    for folder in ("falcon_cgmres", "unicycle"):
+        src = ROOT / "generated" / folder
+        for c in sorted(src.glob("*.c")):
+            proc = subprocess.run(["g++", "-x", "c++", "-std=c++11", "-Wall", "-Wextra",
+                                   "-Werror", "-I", str(src), "-c", str(c), "-o",
+                                   str(tmp_path / (c.stem + ".o"))],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("cc", compilers())
+@pytest.mark.parametrize("example", ["falcon_cgmres", "unicycle_cgmres"])
+def test_float_build_has_no_double_arithmetic(tmp_path, cc, example):
+    """`--float`: float type, float math and float literals everywhere, CasADi's model
+    functions included: -Wdouble-promotion -Wfloat-conversion find no double."""
+    out = tmp_path / "f32"
+    problem = load_problem(ROOT / "examples" / f"{example}.py")
+    generate(problem, out, single_precision=True)
+    config = (out / f"{problem.name}_config.h").read_text()
+    assert "#define " + problem.name.upper() + "_SINGLE_PRECISION" in config
+    for c in sorted(out.glob("*.c")):
+        proc = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic",
+                               "-Wdouble-promotion", "-Wfloat-conversion", "-Werror",
+                               "-I", str(out), "-c", str(c), "-o", str(tmp_path / "x.o")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
