@@ -1,10 +1,11 @@
-"""Command-line interface: nmpc-codegen build | simulate | verify."""
+"""Command-line interface: nmpc-codegen build | simulate | verify | bench | report."""
 
 from __future__ import annotations
 
 import argparse
 import hashlib
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -155,19 +156,29 @@ def parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
-    r.add_argument("kind", choices=["verification", "oracle", "variants", "firmware"],
+    r.add_argument("kind", choices=["verification", "oracle", "variants", "firmware",
+                                    "robustness"],
                    help="verification: C vs Python and tracking, scenarios x horizons, from the "
                         "scenario's x0 and from the reference; oracle: the C solver against "
                         "IPOPT on the same OCP (MSE, suboptimality); variants: the C/GMRES "
                         "variants against the oracle (MSE ratio, residual, instructions); "
                         "firmware: ARM sizes, float against double, constant time, qemu (the "
-                        "problem plus, with --also, more problems for the float table)")
+                        "problem plus, with --also, more problems for the float table); "
+                        "robustness: plant mismatch, noise and sensor faults against the "
+                        "nominal run")
     r.add_argument("--also", action="append", default=[], metavar="PROBLEM.py",
                    help="firmware: more problems for the float against double table")
     r.add_argument("--variants", default=None, metavar="A,B",
                    help="variants to compare (default: all of codegen.solvers.cgmres.VARIANTS)")
     r.add_argument("--offsets", default=None, metavar="V,..;V,..",
                    help="variants: also start from x_d(0) + each offset (';'-separated)")
+    r.add_argument("--scales", default="0.7,1.3", metavar="S,S",
+                   help="robustness: factors applied to every plant parameter")
+    r.add_argument("--disturbance", type=_assignment, action="append", default=[],
+                   metavar="NAME=V", help="robustness: constant plant disturbance with the "
+                                          "scaled plant (repeatable)")
+    r.add_argument("--noise", default=None, metavar="STD[,STD..]",
+                   help="robustness: measurement noise std (one value, or one per state)")
     r.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
                    help="input bounds of the oracle")
     _problem_args(r)
@@ -360,6 +371,16 @@ def cmd_verify(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def _floats(text: str, option: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: expected numbers like 0.7,1.3") from None
+    if not all(math.isfinite(v) and v >= 0 for v in values):
+        raise UsageError(f"{option} {text!r}: values must be finite and non-negative")
+    return values
+
+
 def _ints(text: str, option: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",")]
@@ -462,6 +483,20 @@ def cmd_report(args) -> int:
                 raise UsageError(f"--offsets: each offset needs {problem.nx} values, got {o}")
         text = variants_table(problem, names, scenarios, horizons, _root(args), command,
                               offsets, progress)
+    elif args.kind == "robustness":
+        from .reports import robustness_table
+        scales = _floats(args.scales, "--scales")
+        noise = _floats(args.noise, "--noise") if args.noise else []
+        if len(noise) not in (0, 1, problem.nx):
+            raise UsageError(f"--noise: one value or {problem.nx} (one per state), "
+                             f"got {len(noise)}")
+        disturbance = dict(args.disturbance)
+        for key in disturbance:
+            if key not in problem.disturbance_names:
+                raise UsageError(f"--disturbance {key!r}: not declared by the problem "
+                                 f"({', '.join(problem.disturbance_names) or 'none'})")
+        text = robustness_table(problem, scenarios, horizons, args.preset, _root(args), command,
+                                scales, disturbance, noise, progress)
     elif args.kind == "oracle":
         text = oracle_table(problem, scenarios, horizons, args.preset, _root(args), command,
                             args.bounds, progress)

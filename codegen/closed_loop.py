@@ -28,6 +28,11 @@ class RunSettings:
     plant_parameters: np.ndarray
     disturbance: np.ndarray
     substeps: int = 10
+    # Added to the true state before the controller sees it, row k at sample k (noise, or a
+    # fault: NaN, an absurd value); None: exact measurements.
+    measurement_offsets: np.ndarray | None = None
+    # Samples at which the controller is re-initialized (init instead of update) mid-run.
+    reinit_at: tuple = ()
 
     @classmethod
     def from_scenario(cls, problem: Problem, scenario: Scenario, duration=None, x0=None,
@@ -162,9 +167,14 @@ def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFuncti
         t = float(k) * dt
         if k > 0:
             x = plant.step(x, u)
+        measured = x if settings.measurement_offsets is None else \
+            x + settings.measurement_offsets[k]
         if supply is not None:
             controller.set_reference(*supply(controller.stage_times(t)))
-        u, status = controller.init(t, x) if k == 0 else controller.update(t, x)
+        if k == 0 or k in settings.reinit_at:
+            u, status = controller.init(t, measured)
+        else:
+            u, status = controller.update(t, measured)
         X[k], Uo[k], ST[k], RES[k] = x, u, status, controller.residual_norm
         REF[k] = record_ref(t)[0]
         if SOL is not None:
@@ -174,3 +184,21 @@ def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFuncti
             progress(k + 1, K)
     return Trajectory(T, X, Uo, REF, ST, RES,
                       solution=None if SOL is None else np.array(SOL))
+
+
+def measurement_noise(problem: Problem, settings: RunSettings, std, seed: int = 0) -> np.ndarray:
+    """Gaussian measurement noise, one row per sample (std: one value per state)."""
+    rng = np.random.default_rng(seed)
+    std = np.broadcast_to(np.asarray(std, dtype=float), (problem.nx,))
+    return rng.normal(size=(settings.steps(problem.sample_time) + 1, problem.nx)) * std
+
+
+def sensor_faults(problem: Problem, settings: RunSettings, spike: float = 1e6) -> np.ndarray:
+    """A problem-agnostic fault schedule: a 3-sample dropout (every state NaN) at a quarter of
+    the run, and a 3-sample spike (every state + `spike`) at half of it."""
+    steps = settings.steps(problem.sample_time)
+    off = np.zeros((steps + 1, problem.nx))
+    a, b = steps // 4, steps // 2
+    off[a:a + 3] = np.nan
+    off[b:b + 3] = spike
+    return off

@@ -113,6 +113,8 @@ class Problem:
         self._terminal_cost = None
         self._scenarios: dict[str, Scenario] = {}
         self._tracking: list[tuple[str, str, str]] = []
+        self._ref_rates: list[ca.SX] = []
+        self._fallback = None
         self.solver_options: dict = {}
 
     # ---- declarations -------------------------------------------------------------------
@@ -200,6 +202,21 @@ class Problem:
             out.append(sym)
         return out
 
+    def reference_rates(self) -> list[ca.SX]:
+        """Symbols of the time derivatives of the references (for fallback laws), in the order
+        of the references; call after references()."""
+        if not self._refs:
+            raise ProblemError("reference_rates: declare the references first")
+        if not self._ref_rates:
+            self._ref_rates = [ca.SX.sym(f"{r.name}_rate") for r, _ in self._refs]
+        return list(self._ref_rates)
+
+    def set_fallback(self, law) -> None:
+        """A state-feedback law u = law(x, p(t), pdot(t), params) used while the solver
+        recovers from divergence (clipped inside the input bounds), e.g. a backstepping law.
+        It may use states, references, reference_rates() and parameters."""
+        self._fallback = _column(law, "fallback law")
+
     def disturbances(self, names: Sequence[str]) -> list[ca.SX]:
         """Unknown additive inputs of the plant (zero in the controller's model)."""
         out = []
@@ -280,6 +297,11 @@ class Problem:
     def ref_sym(self): return _stack(s for _, s in self._refs)
     @property
     def dist_sym(self): return _stack(s for _, s in self._dists)
+    @property
+    def ref_rate_sym(self):
+        return _stack(self._ref_rates) if self._ref_rates else ca.SX.sym("p_rate", self.nref)
+
+    fallback = property(lambda self: self._fallback)
 
     dynamics = property(lambda self: self._dynamics)
     stage_cost = property(lambda self: self._stage_cost)
@@ -315,6 +337,7 @@ class Problem:
         new = copy.copy(self)
         new._scenarios = dict(self._scenarios)
         new._tracking = list(self._tracking)
+        new._ref_rates = list(self._ref_rates)
         new.solver_options = dict(self.solver_options)
         for key, value in changes.items():
             if key == "horizon":
@@ -364,6 +387,15 @@ class Problem:
                          [self.x_sym, self.param_sym, self.weight_sym, self.ref_sym],
                          "the terminal cost may use states, parameters, weights, references "
                          "(not inputs)")
+        if self._fallback is not None:
+            if self._fallback.numel() != self.nu:
+                raise ProblemError(f"fallback law: {self._fallback.numel()} entries given, "
+                                   f"expected {self.nu} (one per input: "
+                                   f"{', '.join(self.input_names)})")
+            self._check_free("fallback law", self._fallback,
+                             [self.x_sym, self.ref_sym, self.ref_rate_sym, self.param_sym],
+                             "a fallback law may use states, references, reference_rates() "
+                             "and parameters")
         for k, inp in enumerate(self.input_specs):
             if not ca.depends_on(self._dynamics, self.u_sym[k]):
                 raise ProblemError(f"input {inp.name!r}: the dynamics do not depend on it; "
@@ -413,9 +445,38 @@ class Problem:
                 raise ProblemError(f"{where}: disturbance {key!r} is not declared "
                                    f"({', '.join(self.disturbance_names) or 'none'})")
             _finite_number(value, f"{where} disturbance {key!r}")
-        values = ca.Function("r", [t], [exprs])(0.0)
-        if not np.all(np.isfinite(np.array(values))):
-            raise ProblemError(f"{where}: the reference is not finite at t = 0")
+        values = np.array(ca.Function("r", [t], [exprs])(0.0)).ravel()
+        if not np.all(np.isfinite(values)):
+            bad = [r.name for r, v in zip(self.reference_specs, values) if not np.isfinite(v)]
+            raise ProblemError(f"{where}: the reference is not finite at t = 0 "
+                               f"({', '.join(bad)})")
+        self._check_initial_point(sc, values)
+
+    def _check_initial_point(self, sc: Scenario, ref0) -> None:
+        """The model and the costs must be finite at the scenario's first point."""
+        where = f"scenario {sc.name!r}"
+        if isinstance(sc.x0, str) and self.nref < self.nx:
+            return  # a 'reference' start is refused where it is used
+        x0 = ref0[:self.nx] if isinstance(sc.x0, str) else np.asarray(sc.x0, float)
+        args = [self.x_sym, self.u_sym, self.param_sym, self.weight_sym, self.ref_sym,
+                self.dist_sym]
+        values = [x0, [i.initial for i in self.input_specs], self.default_parameters(),
+                  self.default_weights(), ref0, np.zeros(self.ndist)]
+        checks = [("dynamics", self._dynamics, self.state_names),
+                  ("stage cost", self._stage_cost, None),
+                  ("stage cost gradient in the inputs",
+                   ca.gradient(self._stage_cost, self.u_sym), self.input_names),
+                  ("terminal cost", self._terminal_cost, None)]
+        for what, expr, names in checks:
+            out = np.array(ca.Function("chk", args, [expr])(*values)).ravel()
+            if not np.all(np.isfinite(out)):
+                k = int(np.flatnonzero(~np.isfinite(out))[0])
+                item = f" (entry {names[k]!r})" if names else ""
+                raise ProblemError(
+                    f"{where}: the {what}{item} is not finite at the initial point (x0, the "
+                    "inputs' initial values, p(0), default parameters); check divisions, "
+                    "logs, square roots and powers there, or change x0 or the input's initial "
+                    "value")
 
     def scenario_reference_exprs(self, sc: Scenario, t: ca.SX | None = None) -> ca.SX:
         """The scenario's reference as an SX column in the symbol t (a fresh one if None)."""

@@ -67,6 +67,8 @@ class Harness:
                "plant_params": settings.plant_parameters, "disturbance": settings.disturbance}
         if pr.ndist == 0:
             cfg["disturbance"] = []
+        if settings.reinit_at:
+            cfg["reinit_at"] = " ".join(str(int(k)) for k in settings.reinit_at)
         if params is not None:
             cfg["params"] = params
         if weights is not None:
@@ -79,8 +81,13 @@ class Harness:
         (Trajectory.solution holds U, then zeros in place of Udot)."""
         pr = self.generated.problem
         out = work / "closed_loop.csv"
+        extra = {}
+        if settings.measurement_offsets is not None:
+            path = work / "offsets.txt"
+            np.savetxt(path, settings.measurement_offsets, fmt="%.17g")
+            extra["offsets"] = path
         self._run({"mode": "closed_loop", **self._settings(settings, params, weights),
-                   "solution": int(record_solution), "output": out}, work)
+                   "solution": int(record_solution), "output": out, **extra}, work)
         data = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
         nx, nu, nr = pr.nx, pr.nu, pr.nref
         k = 1 + nx + nu + nr
@@ -91,6 +98,19 @@ class Harness:
         return Trajectory(t=data[:, 0], x=data[:, 1:1 + nx], u=data[:, 1 + nx:1 + nx + nu],
                           ref=data[:, 1 + nx + nu:k], status=data[:, k].astype(np.int64),
                           residual=data[:, k + 1], meta={"csv": str(out)}, solution=solution)
+
+    def fuzz(self, seed: int, ops: int, work: Path) -> dict:
+        """The seeded random driver (fuzz_driver.hpp): counts; raises on a violation."""
+        cfg = work / f"fuzz-{seed}.cfg"
+        self._write_config({"mode": "fuzz", "seed": seed, "ops": ops}, cfg)
+        proc = subprocess.run(self.command(cfg), capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"fuzz driver (seed {seed}) failed: {proc.stdout.strip()} "
+                             f"{proc.stderr.strip()[-2000:]}")
+        words = proc.stdout.split()
+        counts = {words[i]: int(words[i + 1]) for i in range(0, 8, 2)}
+        counts["status_bits"] = [int(w) for w in words[9:]]
+        return counts
 
     def timing(self, settings: RunSettings, work: Path, repeat: int = 3) -> np.ndarray:
         """Wall time (ns) of every update over `repeat` closed loops."""
@@ -185,3 +205,20 @@ def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODU
                                  "cmeel-eigen) or libeigen3-dev") from None
             raise
     return Harness(exe, generated)
+
+
+def build_fuzzer(generated: Generated, build_root: Path) -> Path:
+    """The libFuzzer target harness/fuzz.cpp against the generated folder (clang,
+    -fsanitize=fuzzer,address,undefined)."""
+    import shutil
+    for tool in ("clang", "clang++"):
+        if not shutil.which(tool):
+            raise BuildError(f"{tool} not found: the fuzzer needs clang with libFuzzer")
+    h = build_harness(generated, build_root, c_flags=REPRODUCIBLE_FLAGS + " -g",
+                      c_compiler="clang", cxx_compiler="clang++",
+                      toolchain={"NMPC_FUZZ": "ON"})
+    exe = h.executable.parent / "nmpc_fuzz"
+    if not exe.exists():
+        cmake_build(harness_root(), h.executable.parent, {}, "building the fuzzer",
+                    target="nmpc_fuzz")
+    return exe

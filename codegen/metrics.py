@@ -13,9 +13,15 @@ def wrap_angle(e: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - e, 2.0 * np.pi)
 
 
-def tracking_mse(problem: Problem, traj: Trajectory, until: float | None = None) -> dict:
-    """MSE over all samples from t = 0 (up to `until` seconds if given), per tracking error."""
-    keep = np.ones(traj.t.size, dtype=bool) if until is None else traj.t <= until + 1e-9
+def tracking_mse(problem: Problem, traj: Trajectory, until: float | None = None,
+                 since: float | None = None) -> dict:
+    """MSE over all samples from t = 0 (or from `since`, up to `until` seconds if given), per
+    tracking error."""
+    keep = np.ones(traj.t.size, dtype=bool)
+    if until is not None:
+        keep &= traj.t <= until + 1e-9
+    if since is not None:
+        keep &= traj.t >= since - 1e-9
     out = {}
     for label, ix, ir, angle in problem.tracking:
         e = traj.x[keep, ix] - traj.ref[keep, ir]

@@ -342,3 +342,86 @@ def firmware_report(problems: dict, root: Path, command: str, horizons=(5, 10, 2
                          f"{max_rel_dev(arm.x, x86.x):.2g} | {replay} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def robustness_table(problem: Problem, scenarios: list[str], horizons: list[int],
+                     preset: str | None, root: Path, command: str, scales=(0.7, 1.3),
+                     disturbance: dict | None = None, noise=(), progress=None) -> str:
+    """The generated C in closed loop under plant mismatch (every parameter scaled, plus a
+    constant disturbance), measurement noise and sensor faults, against its nominal run."""
+    import numpy as np
+
+    from .closed_loop import RunSettings, measurement_noise, sensor_faults
+    from .metrics import tracking_mse
+    from .verify import generated_for, run_c, run_summary
+
+    labels = [lab for lab, *_ in problem.tracking][:2]
+    names = [p.name for p in problem.parameter_specs]
+    disturbance = dict(disturbance or {})
+    conditions = [(f"plant x{s:g}" + (" + w" if disturbance else ""),
+                   {"plant_overrides": {n: problem.default_parameters()[k] * s
+                                        for k, n in enumerate(names)},
+                    "disturbance": disturbance}, None) for s in scales]
+    if noise:
+        conditions.append(("noise", {}, lambda pr, st: measurement_noise(pr, st, noise, seed=3)))
+    conditions.append(("faults", {}, sensor_faults))
+    cases = [(sc, N) for sc in scenarios for N in horizons]
+    rows, tally = [], {name: [0, 0] for name, *_ in conditions}  # tracked, inputs inside
+    outside_total = 0
+    for k, (sc, N) in enumerate(cases):
+        pr = problem.replace(N=N)
+        gen = generated_for(pr, sc, preset, root)
+        nominal_settings = RunSettings.from_scenario(pr, gen.scenario)
+        nominal_run = run_c(gen, nominal_settings, root)
+        nominal = run_summary(pr, nominal_run)
+        tail = 0.75 * nominal_settings.duration
+        cells = [_fmt(nominal["mse"][lab]) for lab in labels]
+        nominal_tail = tracking_mse(pr, nominal_run, since=tail)
+        for name, kwargs, offsets in conditions:
+            settings = RunSettings.from_scenario(pr, gen.scenario, **kwargs)
+            if offsets is not None:
+                settings.measurement_offsets = offsets(pr, settings)
+            run = run_c(gen, settings, root)
+            s = run_summary(pr, run)
+            inside = all(np.all(np.isfinite(run.u[:, j])) and np.all(run.u[:, j] > inp.lower)
+                         and np.all(run.u[:, j] < inp.upper)
+                         for j, inp in enumerate(pr.input_specs))
+            outside_total += not inside
+            if name == "faults":  # the monitor fires by design: judge the last quarter
+                late = tracking_mse(pr, run, since=tail)
+                ok = all(late[lab] <= 2 * nominal_tail[lab] + 1e-4 for lab in labels)
+                text = ("re-tracked" if ok else "**not re-tracked**") + (
+                    f" ({s['status_counts']['fallback']} fallback, "
+                    f"{s['status_counts']['recovered']} re-init)")
+            else:
+                ok = s["tracked"]
+                ratio = max(s["mse"][lab] / max(nominal["mse"][lab], 1e-12) for lab in labels)
+                text = (f"{_fmt(ratio)}" if ok else f"**{_fmt(ratio)} (lost)**")
+            tally[name][0] += ok
+            tally[name][1] += inside
+            cells.append(text if inside else text + " **input outside bounds**")
+        rows.append(f"| {sc} | {N} | " + " | ".join(cells) + " |")
+        if progress:
+            progress(k + 1, len(cases))
+    cond_names = [name for name, *_ in conditions]
+    head = ("| scenario | N | " + " | ".join(f"nominal MSE {lab}" for lab in labels) + " | "
+            + " | ".join(cond_names) + " |")
+    sep = "|" + "---|" * (head.count("|") - 1)
+    summary = ["| condition | tracked | inputs finite and inside the bounds |", "|---|---|---|"]
+    summary += [f"| {name} | {t}/{len(cases)} | {i}/{len(cases)} |"
+                for name, (t, i) in tally.items()]
+    w = ", ".join(f"{k} = {v:g}" for k, v in disturbance.items()) or "none"
+    return "\n".join([
+        f"# Closed-loop robustness: {problem.name} ({preset or 'default'} preset)", "",
+        f"Produced by `{command}` (nmpc-codegen {__version__}).", "",
+        "The generated C in closed loop by the harness, from each scenario's x0, the model "
+        "unchanged. *plant xs*: every plant parameter (" + ", ".join(names or ["none"])
+        + f") multiplied by s, and the constant disturbance {w}. *noise*: Gaussian "
+        f"measurement noise, std {list(map(float, noise))} per state, seed 3. Cells: the "
+        "largest MSE ratio to the nominal run over " + " and ".join(labels) + "; *(lost)*: "
+        "the residual monitor fired. *faults*: a 3-sample sensor dropout (every state NaN) at "
+        "a quarter of the run and a 3-sample spike (every state + 1e6) at half of it; "
+        "*re-tracked*: the MSE over the last quarter of the run is within 2x (+1e-4) of the "
+        "nominal run's; counts: samples whose input came from the fallback law, and "
+        "re-initializations.", "", f"Machine: {machine()}.", "", *summary, "", head, sep,
+        *rows, ""])

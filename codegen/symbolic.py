@@ -149,6 +149,16 @@ class OcpFunctions:
                            [ca.densify(ca.vertcat(*xs))], ["U", "x0", "P", "dtau", "params"],
                            ["X"])
 
+    @cached_property
+    def fallback(self) -> ca.Function | None:
+        """u = law(x, p, pdot, params), or None if the problem declares no fallback law."""
+        pr = self.problem
+        if pr.fallback is None:
+            return None
+        return ca.Function(f"{pr.name}_fallback", [pr.x_sym, pr.ref_sym, pr.ref_rate_sym,
+                                                  pr.param_sym], [ca.densify(pr.fallback)],
+                           ["x", "p", "pdot", "params"], ["u"], {"cse": True})
+
     # ---- references -------------------------------------------------------------------------
     def reference(self, scenario: Scenario, name: str) -> ca.Function:
         """(p, pdot)(t): the scenario's reference and its exact time derivative."""

@@ -29,3 +29,15 @@ set_target_properties(nmpc_harness PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUI
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
     target_compile_options(nmpc_harness PRIVATE -Wall -Wextra)
 endif()
+
+# libFuzzer target over the API (clang): -DNMPC_FUZZ=ON
+option(NMPC_FUZZ "Build the libFuzzer target nmpc_fuzz (clang)" OFF)
+if(NMPC_FUZZ)
+    add_executable(nmpc_fuzz fuzz.cpp ${NMPC_SUPPORT_SOURCES})
+    target_include_directories(nmpc_fuzz PRIVATE ${NMPC_SUPPORT_DIR})
+    target_link_libraries(nmpc_fuzz PRIVATE ${NMPC_TARGET})
+    set_target_properties(nmpc_fuzz PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON)
+    target_compile_options(nmpc_fuzz PRIVATE -fsanitize=fuzzer,address,undefined
+                           -fno-sanitize-recover=all)
+    target_link_options(nmpc_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+endif()

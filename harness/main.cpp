@@ -11,12 +11,17 @@
 //       params, weights (controller overrides), output (CSV path), trace (replay input),
 //       repeat (timing: closed loops to run; the output gets one line per update, in ns),
 //       solution 1 (closed loop: append the whole input sequence U of every sample),
-//       calls (residual_timing: residual evaluations to time, spread over the samples).
+//       calls (residual_timing: residual evaluations to time, spread over the samples),
+//       offsets FILE (rows: added to the true state before the controller sees it),
+//       reinit_at K... (samples at which init is called instead of update),
+//       seed, ops (fuzz: operations of the seeded random driver of fuzz_driver.hpp).
 #include <Eigen/Dense>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <map>
 #include <sstream>
@@ -24,6 +29,7 @@
 #include <string>
 #include <vector>
 
+#include "fuzz_driver.hpp"
 #include "harness_adapter.hpp"
 
 namespace {
@@ -172,13 +178,29 @@ void run_loop(const Config &cfg, adapter::Controller &ctl, OnSample on_sample) {
     configure(ctl, cfg);
     ReferenceSignal supply;
     StateVec x = Eigen::Map<const StateVec>(x0.data());
+    std::vector<double> offsets;
+    if (cfg.has("offsets")) {
+        std::ifstream in(cfg.text("offsets"));
+        std::string word;  // strtod: nan and inf are valid offsets (fault injection)
+        while (in >> word) offsets.push_back(std::strtod(word.c_str(), nullptr));
+        if (offsets.size() != static_cast<std::size_t>((steps + 1) * NX))
+            throw std::runtime_error("offsets: need (steps + 1) * nx values");
+    }
+    std::vector<int> reinit;
+    if (cfg.has("reinit_at"))
+        for (const std::string &w : cfg.values.at("reinit_at")) reinit.push_back(std::stoi(w));
     double u[NU];
     for (int k = 0; k <= steps; ++k) {
         const double t = static_cast<double>(k) * dt;
         if (k > 0) x = plant.step(x, u);
+        StateVec measured = x;
+        if (!offsets.empty())
+            for (int i = 0; i < NX; ++i) measured[i] += offsets[k * NX + i];
         supply_reference(ctl, supply, t);
+        const bool init = k == 0 || std::find(reinit.begin(), reinit.end(), k) != reinit.end();
         const auto start = std::chrono::steady_clock::now();
-        const int status = k == 0 ? ctl.init(t, x.data(), u) : ctl.update(t, x.data(), u);
+        const int status = init ? ctl.init(t, measured.data(), u)
+                                : ctl.update(t, measured.data(), u);
         const auto stop = std::chrono::steady_clock::now();
         on_sample(k, t, x, u, status,
                   static_cast<long long>(
@@ -299,6 +321,20 @@ int replay(const Config &cfg) {
     return 0;
 }
 
+// The seeded random driver of the API (fuzz_driver.hpp); prints counts, exits 1 on a
+// non-finite or out-of-bounds input.
+int fuzz_random(const Config &cfg) {
+    static adapter::Controller ctl;
+    fuzz::RandomSource src{static_cast<uint64_t>(cfg.number("seed"))};
+    fuzz::Stats stats;
+    const int bad = fuzz::run(ctl, src, static_cast<long>(cfg.number("ops")), stats);
+    std::printf("calls %ld updates %ld inits %ld violations %ld status", stats.calls,
+                stats.updates, stats.inits, stats.violations);
+    for (long n : stats.status_bits) std::printf(" %ld", n);
+    std::printf("\n");
+    return bad;
+}
+
 }  // namespace
 
 int main(int argc, char **argv) {
@@ -319,6 +355,7 @@ int main(int argc, char **argv) {
         if (mode == "replay") return replay(cfg);
         if (mode == "timing") return timing(cfg);
         if (mode == "residual_timing") return residual_timing(cfg);
+        if (mode == "fuzz") return fuzz_random(cfg);
         throw std::runtime_error("unknown mode " + mode);
     } catch (const std::exception &e) {
         std::fprintf(stderr, "nmpc_harness: %s\n", e.what());

@@ -2,6 +2,7 @@
 
 import os
 import shutil
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -11,6 +12,8 @@ from codegen.loader import load_problem
 
 ROOT = Path(__file__).resolve().parent.parent
 FALCON = ROOT / "examples" / "falcon_cgmres.py"
+UNICYCLE = ROOT / "examples" / "unicycle_cgmres.py"
+sys.path.insert(0, str(ROOT / "examples"))  # tests build variants from examples/falcon_model.py
 
 
 @lru_cache(maxsize=None)
@@ -22,6 +25,12 @@ def _falcon():
 def falcon():
     """The Falcon C/GMRES problem of examples/falcon_cgmres.py (N = 10)."""
     return _falcon()
+
+
+@pytest.fixture(scope="session")
+def unicycle_problem():
+    """The unicycle problem of examples/unicycle_cgmres.py (no parameters, no disturbances)."""
+    return load_problem(UNICYCLE)
 
 
 @pytest.fixture(scope="session")

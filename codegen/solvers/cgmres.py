@@ -41,10 +41,12 @@ BAD_TIME = 8
 NOT_INITIALIZED = 16
 NO_REFERENCE = 32
 BAD_ARGUMENT = 64
+RECOVERED = 128
+FALLBACK = 256
 STATUS_NAMES = {NONFINITE_INPUT: "nonfinite_input", DIVERGED: "diverged",
                 CLIPPED: "barrier_clipped", BAD_TIME: "bad_time",
                 NOT_INITIALIZED: "not_initialized", NO_REFERENCE: "no_reference",
-                BAD_ARGUMENT: "bad_argument"}
+                BAD_ARGUMENT: "bad_argument", RECOVERED: "recovered", FALLBACK: "fallback"}
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class CGMRESOptions:
     corrector_k: int = 0                # GMRES iterations of the Newton corrector (0: none)
     corrector_steps: int = 1            # Newton corrector steps per update
     mu_floor: float = 0.005             # primal-dual: mu never drops below mu_floor * mu_old
+    recovery: str = "none"              # "reinit": after DIVERGED, re-initialize next update
 
     def validated(self, problem: Problem) -> "CGMRESOptions":
         def positive(name, integer=False, allow_zero=False):
@@ -95,6 +98,9 @@ class CGMRESOptions:
         if self.preconditioner not in ("none", "diagonal"):
             raise ProblemError(f"solver option preconditioner = {self.preconditioner!r}: "
                                "choose 'none' or 'diagonal'")
+        if self.recovery not in ("none", "reinit"):
+            raise ProblemError(f"solver option recovery = {self.recovery!r}: choose 'none' or "
+                               "'reinit'")
         if not 0 < self.mu_floor < 1:
             raise ProblemError(f"solver option mu_floor = {self.mu_floor}: must be in (0, 1)")
         if not 0 < self.gamma_factor <= 1:
@@ -148,7 +154,8 @@ PRESETS = {
     # Condensed primal-dual bounds, frozen diagonal preconditioner, predictor GMRES(3) from
     # zero and one Newton corrector GMRES(5) per sample (docs/robust_cgmres.md).
     "robust": CGMRESOptions(formulation="primal_dual", preconditioner="diagonal", k_max=3,
-                            warm_start=False, corrector_k=5, corrector_steps=1),
+                            warm_start=False, corrector_k=5, corrector_steps=1,
+                            recovery="reinit"),
 }
 DEFAULT_PRESET = "robust"
 
@@ -231,6 +238,8 @@ class CGMRESController:
         self.n = self.N * self.nu
         self._F0 = self.ocp.residual
         self._cost = self.ocp.cost
+        self._fallback = self.ocp.fallback
+        self.reinit_pending = False
         self.runtime_reference = problem.reference_mode == "runtime"
         if not self.runtime_reference and reference is None:
             raise UsageError("a compiled-reference controller needs its scenario reference")
@@ -469,7 +478,8 @@ class CGMRESController:
         self._F0_prev = F0
         self.residual_norm = self.residual_of(U, self.mu, F0)
         self.initialized = True
-        return U[:self.nu].copy(), status | self._monitor()
+        self.reinit_pending = False
+        return self._recover(status | self._monitor(), x0, P, Pdot)
 
     def _barrier_operator(self, U, x, P, dtau, gamma, base):
         """The literal operator: forward differences of G (Algorithm 10)."""
@@ -492,7 +502,8 @@ class CGMRESController:
     def _line_search(self, U, step, x, P, dtau, gamma, J0, slope):
         """Step of init along `step` (a descent direction of the barrier cost J_b): the
         largest a <= 1 keeping every input within fraction_to_boundary of its distance to the
-        bounds, halved (at most init_line_search times) until the Armijo condition
+        bounds (then the safeguard, for rounding near a bound), halved (at most
+        init_line_search times) until the Armijo condition
         J_b(U + a step) <= J_b(U) + 1e-4 a dtau slope holds (dJ_b/dU = dtau G). None if no
         trial satisfies it."""
         tau = self.opts.fraction_to_boundary
@@ -507,7 +518,7 @@ class CGMRESController:
             if lim < a:
                 a = lim
         for _ in range(self.opts.init_line_search + 1):
-            trial = U + a * step
+            trial, _ = self._safeguard(U, U + a * step)  # rounding must not reach a bound
             J1 = self.barrier_cost(trial, x, P, dtau, gamma)
             if J1 <= J0 + 1e-4 * a * dtau * slope:
                 return trial, J1
@@ -649,6 +660,9 @@ class CGMRESController:
             return u_prev, BAD_TIME
         if self.runtime_reference and self.horizon.given is None:
             return u_prev, NO_REFERENCE
+        if self.reinit_pending:  # the previous sample diverged: start afresh from (t, x)
+            u, status = self.init(t, x)
+            return u, status | RECOVERED
         finite, ref, anchor = self.horizon.evaluate(t, self.t_start)
         if not finite:
             return u_prev, NONFINITE_INPUT
@@ -663,7 +677,24 @@ class CGMRESController:
         self.P_prev, self.Pdot_prev, self.dtau_prev, self.dtau_rate_prev = P, Pdot, dtau, dtau_rate
         self._F0_prev = self.F0(self.U, x, P, dtau)
         self.residual_norm = self.residual_of(self.U, self.mu, self._F0_prev)
-        return self.U[:self.nu].copy(), status | self._monitor()
+        return self._recover(status | self._monitor(), x, P, Pdot)
+
+    def _recover(self, status: int, x, P, Pdot) -> tuple[np.ndarray, int]:
+        """The input to return: the solution's first input; after a divergence (recovery
+        "reinit"), the fallback law's, clipped strictly inside the bounds, and a
+        re-initialization at the next update."""
+        u = self.U[:self.nu].copy()
+        if not (status & DIVERGED and self.opts.recovery == "reinit"):
+            return u, status
+        self.reinit_pending = True
+        if self._fallback is None:
+            return u, status
+        law = np.array(self._fallback(x, P[:self.nref], Pdot[:self.nref], self.params)).ravel()
+        lo, hi = self.lo[:self.nu] + self.margin, self.hi[:self.nu] - self.margin
+        clipped = np.where(law < lo, lo, np.where(law > hi, hi, law))
+        if not np.all(np.isfinite(clipped)):
+            return u, status
+        return clipped, status | FALLBACK
 
     def get_solution(self) -> tuple[np.ndarray, np.ndarray]:
         return self.U.copy(), self.Udot.copy()
@@ -743,6 +774,7 @@ def _context(problem: Problem, options: CGMRESOptions, preset: str) -> dict:
         "weight_defaults": list(problem.default_weights()),
         "references": problem.reference_specs,
         "angles": [k for k, r in enumerate(problem.reference_specs) if r.angle],
+        "fallback": problem.fallback is not None and options.recovery == "reinit",
         "pd": options.formulation == "primal_dual",
         "precond": options.preconditioner == "diagonal",
         "bound_kinds": [bound_kind(i) for i in problem.input_specs],
@@ -758,6 +790,8 @@ def generated_files(problem: Problem, options: CGMRESOptions, ocp: OcpFunctions,
     functions = [ocp.residual, ocp.cost]
     if problem.reference_mode == "compiled":
         functions.append(ocp.reference(scenario, f"{p}_reference"))
+    if ocp.fallback is not None and options.recovery == "reinit":
+        functions.append(ocp.fallback)
     model = emit.casadi_sources(functions, p, f"{p}_model")
     ctx = _context(problem, options, preset)
     ctx["casadi"] = emit.casadi_work_sizes(functions)

@@ -34,6 +34,7 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
@@ -41,6 +42,7 @@ extern "C" {
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_s5 CASADI_PREFIX(s5)
+#define casadi_s6 CASADI_PREFIX(s6)
 #define casadi_sign CASADI_PREFIX(sign)
 #define casadi_sq CASADI_PREFIX(sq)
 
@@ -72,6 +74,7 @@ static const casadi_int casadi_s2[3] = {66, 1, 1};
 static const casadi_int casadi_s3[3] = {1, 1, 1};
 static const casadi_int casadi_s4[3] = {9, 1, 1};
 static const casadi_int casadi_s5[3] = {15, 1, 1};
+static const casadi_int casadi_s6[3] = {3, 1, 1};
 
 /* falcon_cgmres_residual:(U[30],x0[6],P[66],dtau,params[9],weights[15])->(F[30]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -3007,6 +3010,237 @@ int falcon_cgmres_reference_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 int falcon_cgmres_reference_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* falcon_cgmres_fallback:(x[6],p[6],pdot[6],params[9])->(u[3]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26;
+  a00=arg[3][0];
+  a01=arg[0][2];
+  a02=FALCON_CGMRES_M(cos)(a01);
+  a03=arg[0][5];
+  a04=(a02*a03);
+  a05=arg[1][2];
+  a06=FALCON_CGMRES_M(sin)(a05);
+  a07=arg[1][3];
+  a08=(a06*a07);
+  a09=FALCON_CGMRES_M(cos)(a05);
+  a10=arg[1][4];
+  a11=(a09*a10);
+  a08=(a08+a11);
+  a11=arg[0][1];
+  a12=arg[1][1];
+  a11=(a11-a12);
+  a12=(a08-a11);
+  a13=(a04*a12);
+  a14=FALCON_CGMRES_M(sin)(a01);
+  a15=(a14*a03);
+  a16=(a09*a07);
+  a17=(a06*a10);
+  a16=(a16-a17);
+  a17=arg[0][0];
+  a18=arg[1][0];
+  a17=(a17-a18);
+  a18=(a16-a17);
+  a19=(a15*a18);
+  a13=(a13-a19);
+  a19=arg[2][3];
+  a20=(a09*a19);
+  a21=(a07*a06);
+  a22=(a10*a09);
+  a21=(a21+a22);
+  a22=arg[2][2];
+  a21=(a21*a22);
+  a20=(a20-a21);
+  a21=arg[2][4];
+  a23=(a06*a21);
+  a20=(a20-a23);
+  a23=arg[0][3];
+  a24=(a02*a23);
+  a25=arg[0][4];
+  a26=(a14*a25);
+  a24=(a24-a26);
+  a16=(a24-a16);
+  a20=(a20-a16);
+  a16=(a02*a20);
+  a07=(a07*a09);
+  a10=(a10*a06);
+  a07=(a07-a10);
+  a07=(a07*a22);
+  a06=(a06*a19);
+  a07=(a07+a06);
+  a09=(a09*a21);
+  a07=(a07+a09);
+  a09=(a14*a23);
+  a21=(a02*a25);
+  a09=(a09+a21);
+  a08=(a09-a08);
+  a07=(a07-a08);
+  a08=(a14*a07);
+  a16=(a16+a08);
+  a13=(a13+a16);
+  a13=(a00*a13);
+  a16=arg[3][1];
+  a08=(a16*a25);
+  a21=arg[1][5];
+  a01=(a01-a05);
+  a05=(a21-a01);
+  a06=(a08*a05);
+  a13=(a13-a06);
+  a06=arg[3][3];
+  a19=arg[3][6];
+  a22=casadi_fabs(a23);
+  a19=(a19*a22);
+  a06=(a06+a19);
+  a19=(a02*a18);
+  a22=(a14*a12);
+  a19=(a19+a22);
+  a06=(a06*a19);
+  a13=(a13+a06);
+  a06=(a02*a17);
+  a22=(a14*a11);
+  a06=(a06+a22);
+  a13=(a13-a06);
+  a24=(a24-a18);
+  a06=(a02*a24);
+  a09=(a09-a12);
+  a22=(a14*a09);
+  a06=(a06+a22);
+  a13=(a13-a06);
+  res[0][0]=a13;
+  a07=(a02*a07);
+  a20=(a14*a20);
+  a07=(a07-a20);
+  a04=(a04*a18);
+  a15=(a15*a12);
+  a04=(a04+a15);
+  a07=(a07-a04);
+  a16=(a16*a07);
+  a00=(a00*a23);
+  a23=(a00*a05);
+  a16=(a16+a23);
+  a23=arg[3][4];
+  a07=arg[3][7];
+  a25=casadi_fabs(a25);
+  a07=(a07*a25);
+  a23=(a23+a07);
+  a12=(a02*a12);
+  a18=(a14*a18);
+  a12=(a12-a18);
+  a23=(a23*a12);
+  a16=(a16+a23);
+  a11=(a02*a11);
+  a17=(a14*a17);
+  a11=(a11-a17);
+  a16=(a16-a11);
+  a02=(a02*a09);
+  a14=(a14*a24);
+  a02=(a02-a14);
+  a16=(a16-a02);
+  res[0][1]=a16;
+  a16=arg[3][2];
+  a02=arg[2][5];
+  a21=(a03-a21);
+  a02=(a02-a21);
+  a16=(a16*a02);
+  a08=(a08*a19);
+  a00=(a00*a12);
+  a08=(a08-a00);
+  a16=(a16+a08);
+  a08=arg[3][5];
+  a00=arg[3][8];
+  a12=casadi_fabs(a03);
+  a00=(a00*a12);
+  a08=(a08+a00);
+  a08=(a08*a05);
+  a16=(a16+a08);
+  a16=(a16-a01);
+  a03=(a03-a05);
+  a16=(a16-a03);
+  res[0][2]=a16;
+  return 0;
+}
+
+int falcon_cgmres_fallback(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int falcon_cgmres_fallback_checkout(void) {
+  return 0;
+}
+
+void falcon_cgmres_fallback_release(int mem) {
+  (void)mem;
+}
+
+void falcon_cgmres_fallback_incref(void) {
+}
+
+void falcon_cgmres_fallback_decref(void) {
+}
+
+casadi_int falcon_cgmres_fallback_n_in(void) { return 4;}
+
+casadi_int falcon_cgmres_fallback_n_out(void) { return 1;}
+
+casadi_real falcon_cgmres_fallback_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* falcon_cgmres_fallback_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "p";
+    case 2: return "pdot";
+    case 3: return "params";
+    default: return 0;
+  }
+}
+
+const char* falcon_cgmres_fallback_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "u";
+    default: return 0;
+  }
+}
+
+const casadi_int* falcon_cgmres_fallback_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s1;
+    case 2: return casadi_s1;
+    case 3: return casadi_s4;
+    default: return 0;
+  }
+}
+
+const casadi_int* falcon_cgmres_fallback_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s6;
+    default: return 0;
+  }
+}
+
+int falcon_cgmres_fallback_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int falcon_cgmres_fallback_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

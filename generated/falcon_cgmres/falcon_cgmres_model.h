@@ -66,6 +66,24 @@ int falcon_cgmres_reference_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int
 #define falcon_cgmres_reference_SZ_RES 2
 #define falcon_cgmres_reference_SZ_IW 0
 #define falcon_cgmres_reference_SZ_W 0
+int falcon_cgmres_fallback(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
+int falcon_cgmres_fallback_checkout(void);
+void falcon_cgmres_fallback_release(int mem);
+void falcon_cgmres_fallback_incref(void);
+void falcon_cgmres_fallback_decref(void);
+int falcon_cgmres_fallback_n_in(void);
+int falcon_cgmres_fallback_n_out(void);
+falcon_cgmres_real falcon_cgmres_fallback_default_in(int i);
+const char* falcon_cgmres_fallback_name_in(int i);
+const char* falcon_cgmres_fallback_name_out(int i);
+const int* falcon_cgmres_fallback_sparsity_in(int i);
+const int* falcon_cgmres_fallback_sparsity_out(int i);
+int falcon_cgmres_fallback_work(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+int falcon_cgmres_fallback_work_bytes(int *sz_arg, int* sz_res, int *sz_iw, int *sz_w);
+#define falcon_cgmres_fallback_SZ_ARG 4
+#define falcon_cgmres_fallback_SZ_RES 1
+#define falcon_cgmres_fallback_SZ_IW 0
+#define falcon_cgmres_fallback_SZ_W 0
 void falcon_cgmres__casadi_version(int* major, int* minor, int* patch);
 int falcon_cgmres__int_size(void);
 int falcon_cgmres__falcon_cgmres_real_size(void);

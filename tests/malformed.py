@@ -1,0 +1,250 @@
+"""The catalogue of malformed problem descriptions: each must fail at generation time with a
+message naming the offending item (tests/test_dsl_errors.py checks every case).
+
+    python tests/malformed.py > docs/errors.md      (the catalogue with the message each gives)
+"""
+
+import math
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from codegen import Problem, ProblemError, Scenario, UsageError  # noqa: E402
+from codegen.build import generate, prepare  # noqa: E402
+from codegen.loader import load_problem  # noqa: E402
+
+
+def tiny(**change):
+    """A valid double integrator tracking a sine; `change` breaks one thing."""
+    c = dict(N=5, dt=0.1, lower=-2.0, upper=2.0, cost_u=True, dyn_len=2, use_u=True,
+             x0=[0.0, 0.0], ref_len=2, weight=[1.0, 1.0], initial=None, ref=None,
+             extra_dyn=lambda p, v: 0)
+    c.update(change)
+    ocp = Problem("tiny", sample_time=c["dt"], horizon=c["N"])
+    p, v = ocp.states(["p", "v"])
+    a = ocp.input("a", lower=c["lower"], upper=c["upper"], initial=c["initial"])
+    k = ocp.parameter("k", 0.1)
+    Q = ocp.weight("Q", c["weight"])
+    pd, vd = ocp.references(["pd", "vd"])
+    acc = a - k * v if c["use_u"] else -k * v
+    ocp.set_dynamics([v + c["extra_dyn"](p, v), acc, p][:c["dyn_len"]])
+    cost = Q[0] * (p - pd) ** 2 + Q[1] * (v - vd) ** 2
+    ocp.set_stage_cost(cost + (0.01 * a ** 2 if c["cost_u"] else 0))
+    ocp.set_terminal_cost(Q[0] * (p - pd) ** 2)
+    ref = c["ref"] or (lambda t: [ca.sin(t), ca.cos(t), 0][:c["ref_len"]])
+    ocp.add_scenario(Scenario("wave", ref, x0=c["x0"], duration=1.0))
+    return ocp
+
+
+def validate(make):
+    return lambda: make().validate()
+
+
+def _with(fn):
+    """tiny(), then fn(problem) (which breaks it), then validation."""
+    def run():
+        ocp = tiny()
+        fn(ocp)
+        ocp.validate()
+    return run
+
+
+def _second_scenario(ocp):
+    ocp.add_scenario(Scenario("wave", lambda t: [t, 0], [0, 0], 1.0))
+
+
+def _plant_param(ocp):
+    ocp._scenarios["wave"] = Scenario("wave", lambda t: [t, 0], [0, 0], 1.0,
+                                      plant_parameters={"mass": 2.0})
+
+
+def _unwritable():
+    tmp = Path(tempfile.mkdtemp())
+    (tmp / "file").write_text("")
+    generate(tiny(), tmp / "file" / "out")
+
+
+def _problem_file(text):
+    def run():
+        tmp = Path(tempfile.mkdtemp())
+        (tmp / "bad.py").write_text(text)
+        load_problem(tmp / "bad.py")
+    return run
+
+
+def _no_scenario():
+    ocp = Problem("noscenario", sample_time=0.1, horizon=3)
+    x = ocp.state("x")
+    u = ocp.input("u", -1, 1)
+    ocp.set_dynamics([u - x])
+    ocp.set_stage_cost(x ** 2 + u ** 2)
+    ocp.validate()
+
+
+def _fallback(law):
+    def run():
+        ocp = tiny()
+        law(ocp)
+        ocp.validate()
+    return run
+
+
+# id, what is wrong, the call that must fail, words the message must contain
+CASES = [
+    ("dynamics-length", "three dynamics entries for two states", validate(lambda: tiny(dyn_len=3)),
+     ["dynamics", "3 entries", "expected 2", "p, v"]),
+    ("bounds-inverted", "lower bound above upper bound", lambda: tiny(lower=3.0, upper=2.0),
+     ["input 'a'", "lower bound 3.0", "upper bound 2.0"]),
+    ("bound-nan", "a NaN bound", lambda: tiny(lower=math.nan), ["input 'a' lower bound", "NaN"]),
+    ("initial-outside", "an input's initial value outside its bounds",
+     lambda: tiny(initial=5.0), ["input 'a'", "initial value 5.0", "strictly inside"]),
+    ("horizon-zero", "N = 0", validate(lambda: tiny(N=0)), ["horizon N = 0", ">= 1"]),
+    ("horizon-fraction", "N = 2.5", validate(lambda: tiny(N=2.5)), ["horizon N = 2.5"]),
+    ("sample-time-zero", "sample time 0", validate(lambda: tiny(dt=0.0)),
+     ["sample_time", "positive"]),
+    ("step-negative", "negative prediction step", validate(lambda: tiny().replace(step=-0.1)),
+     ["prediction step", "positive"]),
+    ("discretization", "an unknown discretization",
+     validate(lambda: tiny().replace(discretization="trapezoid")),
+     ["discretization 'trapezoid'", "euler, rk4"]),
+    ("reference-mode", "an unknown reference mode",
+     validate(lambda: tiny().replace(reference_mode="online")),
+     ["reference_mode 'online'", "compiled, runtime"]),
+    ("hessian-singular", "a cost that does not depend on an input (H_uu singular)",
+     validate(lambda: tiny(cost_u=False)), ["stage cost", "input 'a'", "Hessian"]),
+    ("input-unused", "dynamics that do not depend on an input",
+     validate(lambda: tiny(use_u=False)), ["input 'a'", "dynamics do not depend on it"]),
+    ("weight-nan", "a NaN weight", lambda: tiny(weight=[1.0, math.nan]),
+     ["weight 'Q' entry 1", "finite"]),
+    ("weight-inf", "an infinite weight", lambda: tiny(weight=[math.inf, 1.0]),
+     ["weight 'Q' entry 0", "finite"]),
+    ("weight-empty", "a weight without values", lambda: tiny(weight=[]),
+     ["weight 'Q'", "at least one value"]),
+    ("name-duplicate", "an input named like a state",
+     lambda: _dup(),
+     ["input name 'x'", "already declared"]),
+    ("name-case", "parameters differing only in case", lambda: _case(),
+     ["'Mass'", "only in case"]),
+    ("name-invalid", "a state name that is not a C identifier",
+     lambda: Problem("bad", 0.1, 3).state("2x"), ["state name '2x'", "C identifier"]),
+    ("problem-name", "a problem name that cannot prefix C symbols",
+     lambda: Problem("Falcon-1", 0.1, 3), ["problem name 'Falcon-1'", "lower-case C identifier"]),
+    ("symbol-undeclared", "the cost uses a symbol that was not declared",
+     _with(lambda o: o.set_stage_cost(o.stage_cost + ca.SX.sym("stray") ** 2)),
+     ["stage cost", "'stray'", "undeclared"]),
+    ("terminal-input", "the terminal cost uses an input",
+     _with(lambda o: o.set_terminal_cost(o.u_sym[0] ** 2)), ["terminal cost", "'a'", "not inputs"]),
+    ("dynamics-reference", "the dynamics use a reference signal",
+     _with(lambda o: o.set_dynamics([o.x_sym[1] + o.ref_sym[0], o.u_sym[0]])),
+     ["dynamics", "'pd'", "states, inputs, parameters and disturbances"]),
+    ("dynamics-type", "dynamics that are not CasADi expressions",
+     _with(lambda o: o.set_dynamics("v, a")), ["dynamics", "CasADi SX"]),
+    ("x0-length", "x0 with three entries for two states",
+     validate(lambda: tiny(x0=[0.0, 0.0, 0.0])), ["scenario 'wave'", "x0 has 3 entries", "expected 2"]),
+    ("reference-length", "a reference with three signals for two",
+     validate(lambda: tiny(ref_len=3)), ["scenario 'wave'", "3 values", "expected 2", "pd, vd"]),
+    ("reference-nan", "a reference that is NaN at t = 0",
+     validate(lambda: tiny(ref=lambda t: [ca.sqrt(t - 1), 0])),
+     ["scenario 'wave'", "not finite at t = 0", "pd"]),
+    ("reference-state", "a reference that depends on a state, not on time only",
+     lambda: _ref_state(), ["scenario 'wave'", "time only"]),
+    ("reference-fails", "a reference function that raises",
+     validate(lambda: tiny(ref=lambda t: [t.nonexistent, 0])),
+     ["scenario 'wave'", "reference function failed"]),
+    ("nan-initial-point", "dynamics that are NaN at the initial point (sqrt of a negative)",
+     validate(lambda: tiny(extra_dyn=lambda p, v: ca.sqrt(p - 1))),
+     ["scenario 'wave'", "dynamics (entry 'p')", "not finite at the initial point"]),
+    ("cost-inf-initial", "a stage cost that is infinite at the initial point (log 0)",
+     lambda: _log_cost(), ["scenario 'wave'", "stage cost", "not finite at the initial point"]),
+    ("plant-parameter", "a scenario's plant parameter that is not declared", _with(_plant_param),
+     ["plant parameter 'mass'", "not a declared parameter"]),
+    ("tracking-state", "a tracking error on an unknown state",
+     lambda: tiny().tracking_error("h", "height", "pd"), ["'height' is not a declared state"]),
+    ("scenario-twice", "two scenarios with the same name", lambda: _second_scenario(tiny()),
+     ["scenario 'wave': declared twice"]),
+    ("scenario-none", "no scenario", _no_scenario, ["no scenario declared"]),
+    ("scenario-unknown", "an unknown scenario asked for", lambda: tiny().scenario("circle"),
+     ["unknown scenario 'circle'", "wave"]),
+    ("fallback-length", "a fallback law with the wrong number of entries",
+     _fallback(lambda o: o.set_fallback([o.x_sym[0], o.x_sym[1]])),
+     ["fallback law", "2 entries", "expected 1"]),
+    ("fallback-input", "a fallback law that uses an input",
+     _fallback(lambda o: o.set_fallback([o.u_sym[0]])), ["fallback law", "'a'"]),
+    ("preset-unknown", "an unknown solver preset", lambda: prepare(tiny(), preset="fast"),
+     ["unknown preset 'fast'", "dissertation"]),
+    ("option-unknown", "a misspelt solver option", lambda: prepare(tiny(), kmax=3),
+     ["unknown cgmres solver option 'kmax'", "k_max"]),
+    ("option-kmax", "more GMRES iterations than unknowns", lambda: prepare(tiny(), k_max=9),
+     ["k_max = 9", "N * nu = 5"]),
+    ("option-fd-step", "a finite-difference step too large for the bounds",
+     lambda: prepare(tiny(), fd_step=0.1), ["fd_step = 0.1", "input 'a'"]),
+    ("option-formulation", "an unknown bound formulation",
+     lambda: prepare(tiny(), formulation="penalty"), ["formulation = 'penalty'"]),
+    ("option-recovery", "an unknown recovery", lambda: prepare(tiny(), recovery="reboot"),
+     ["recovery = 'reboot'"]),
+    ("output-unwritable", "an output folder that cannot be written", _unwritable,
+     ["output folder", "not writable"]),
+    ("file-missing", "a problem file that does not exist",
+     lambda: load_problem("/nonexistent/problem.py"), ["problem file", "not found"]),
+    ("file-error", "a problem file with an error in it",
+     _problem_file("from codegen import Problem\nproblem = Problem('x', 0.1, 3)\n"
+                   "oops = undefined_name + 1\n"), ["bad.py:3", "NameError"]),
+    ("file-no-problem", "a problem file that defines no problem", _problem_file("x = 1\n"),
+     ["define `problem = Problem"]),
+]
+
+
+def _dup():
+    ocp = Problem("dup", 0.1, 3)
+    ocp.state("x")
+    ocp.input("x", -1, 1)
+
+
+def _case():
+    ocp = Problem("case", 0.1, 3)
+    ocp.parameter("mass", 1.0)
+    ocp.parameter("Mass", 2.0)
+
+
+def _ref_state():
+    ocp = tiny()
+    p = ocp.x_sym[0]
+    ocp._scenarios["wave"] = Scenario("wave", lambda t: [p * t, 0], [0, 0], 1.0)
+    ocp.validate()
+
+
+def _log_cost():
+    ocp = tiny()
+    ocp.set_stage_cost(ocp.stage_cost - ca.log(ocp.x_sym[0] ** 2))
+    ocp.validate()
+
+
+def message(case) -> str:
+    try:
+        case[2]()
+    except (ProblemError, UsageError) as exc:
+        return str(exc)
+    return ""
+
+
+def markdown() -> str:
+    """docs/errors.md: every case with its message (temporary folders shown as <tmp>)."""
+    tmp = re.escape(tempfile.gettempdir()) + r"/tmp\w+"
+    lines = ["# Malformed problem descriptions and what the generator says", "",
+             "Produced by `python tests/malformed.py > docs/errors.md`; every case is a test in "
+             "tests/test_dsl_errors.py. Each error is raised at generation time, before any "
+             "file is written, and the command line prints it as one line (no traceback).", "",
+             "| case | what is wrong | message |", "|---|---|---|"]
+    for case in CASES:
+        text = re.sub(tmp, "<tmp>", message(case)).replace("|", "\\|")
+        lines.append(f"| `{case[0]}` | {case[1]} | {text} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(markdown(), end="")
