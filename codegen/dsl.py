@@ -64,6 +64,23 @@ class ReferenceSignal:
 
 
 @dataclass(frozen=True)
+class Allocation:
+    """Generalized forces tau = B u of the inputs (thrusters), and u = B^+ tau back."""
+    B: np.ndarray            # (nforce, nu)
+    forces: tuple[str, ...]
+    force_weight: str        # a declared weight, one entry per force (subproblem input cost)
+
+
+@dataclass(frozen=True)
+class Subsystem:
+    """One subproblem of distributed NMPC: it decides `force` and predicts the states it
+    owns plus the shared ones (those no subsystem owns); other owned states are assumed."""
+    name: str
+    force: str
+    states: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A closed-loop test case: reference p(t), initial state, duration, plant deviations.
 
@@ -115,6 +132,9 @@ class Problem:
         self._tracking: list[tuple[str, str, str]] = []
         self._ref_rates: list[ca.SX] = []
         self._fallback = None
+        self._allocation: Allocation | None = None
+        self._subsystems: list[Subsystem] = []
+        self._auxiliary = None  # (law in forces, Lyapunov function)
         self.solver_options: dict = {}
 
     # ---- declarations -------------------------------------------------------------------
@@ -137,7 +157,8 @@ class Problem:
     def symbol_names(self) -> list[str]:
         return ([n for n, _ in self._states] + [i.name for i, _ in self._inputs]
                 + [p.name for p, _ in self._params] + [w.name for w, _ in self._weights]
-                + [r.name for r, _ in self._refs] + [n for n, _ in self._dists])
+                + [r.name for r, _ in self._refs] + [n for n, _ in self._dists]
+                + list(self._allocation.forces if self._allocation else ()))
 
     def state(self, name: str) -> ca.SX:
         sym = ca.SX.sym(self._new_name(name, "state"))
@@ -216,6 +237,55 @@ class Problem:
         recovers from divergence (clipped inside the input bounds), e.g. a backstepping law.
         It may use states, references, reference_rates() and parameters."""
         self._fallback = _column(law, "fallback law")
+
+    # ---- distributed NMPC (section 6.3) ---------------------------------------------------
+    def set_allocation(self, B, forces: Sequence[str], force_weight) -> None:
+        """The inputs act through generalized forces tau = B u (e.g. 4 thrusters giving surge,
+        sway and yaw forces); allocation u = B^+ tau with B^+ = B^T (B B^T)^-1. The
+        dynamics must depend on the inputs only through B u. `force_weight`: a declared
+        weight with one entry per force, the input weight of each subproblem."""
+        try:
+            matrix = np.array(B, dtype=float)
+        except (TypeError, ValueError):
+            raise ProblemError("allocation: B must be a matrix of numbers") from None
+        names = _split(forces)
+        for n in names:
+            self._new_name(n, "force")
+        if len(set(names)) != len(names):
+            raise ProblemError(f"allocation: force names repeat ({', '.join(names)})")
+        weight = self._weight_named(force_weight, "allocation force_weight")
+        self._allocation = Allocation(matrix, tuple(names), weight)
+
+    def add_subsystem(self, name: str, force: str, states: Sequence[str]) -> None:
+        """A subsystem of the distributed decomposition: it decides the generalized force
+        `force` and owns `states` (e.g. the surge subsystem: force Fu, state u)."""
+        if not isinstance(name, str) or not _IDENT.match(name):
+            raise ProblemError(f"subsystem name {name!r}: must be a C identifier")
+        if name == "central":
+            raise ProblemError("subsystem name 'central': reserved for the centralized "
+                               "problem; choose another name")
+        if name in [sub.name for sub in self._subsystems]:
+            raise ProblemError(f"subsystem {name!r}: declared twice")
+        self._subsystems.append(Subsystem(name, force, tuple(_split(states))))
+
+    def set_auxiliary_law(self, law, lyapunov) -> None:
+        """A Lyapunov-based tracking law in the generalized forces, tau = law(x, p, pdot,
+        params), and its Lyapunov function V(x, p, params) (e.g. the backstepping law (4.43)
+        and V2 of (4.39)). mDMPC derives from them the contraction constraint on the first
+        input of each subproblem; the BSC baseline applies the law alone."""
+        self._auxiliary = (_column(law, "auxiliary law"), _scalar(lyapunov, "Lyapunov function"))
+
+    def _weight_named(self, weight, what: str) -> str:
+        """The declared weight given by its symbols or its name."""
+        for w, sym in self._weights:
+            if isinstance(weight, str) and weight == w.name:
+                return w.name
+            if isinstance(weight, ca.SX) and weight.shape == sym.shape and all(
+                    weight[k].is_symbolic() and weight[k].element_hash() == sym[k].element_hash()
+                    for k in range(sym.numel())):
+                return w.name
+        raise ProblemError(f"{what}: give a weight declared with problem.weight(...) (its "
+                           "symbols or its name)")
 
     def disturbances(self, names: Sequence[str]) -> list[ca.SX]:
         """Unknown additive inputs of the plant (zero in the controller's model)."""
@@ -302,6 +372,23 @@ class Problem:
         return _stack(self._ref_rates) if self._ref_rates else ca.SX.sym("p_rate", self.nref)
 
     fallback = property(lambda self: self._fallback)
+    allocation = property(lambda self: self._allocation)
+    subsystems = property(lambda self: list(self._subsystems))
+    auxiliary = property(lambda self: self._auxiliary)
+    nforce = property(lambda self: len(self._allocation.forces) if self._allocation else 0)
+
+    @property
+    def allocation_inverse(self) -> np.ndarray:
+        """B^+ = B^T (B B^T)^-1 (the erratum of (4.11), (4.28), (6.24))."""
+        B = self._allocation.B
+        return B.T @ np.linalg.inv(B @ B.T)
+
+    @property
+    def force_bound(self) -> float:
+        """tau_max = u_max / ||B^+||_inf (Proposition 1): every |tau_j| <= tau_max keeps
+        every |u_i| <= u_max."""
+        return self.input_specs[0].upper / float(np.max(np.sum(np.abs(self.allocation_inverse),
+                                                               axis=1)))
 
     dynamics = property(lambda self: self._dynamics)
     stage_cost = property(lambda self: self._stage_cost)
@@ -339,6 +426,7 @@ class Problem:
         new._tracking = list(self._tracking)
         new._ref_rates = list(self._ref_rates)
         new.solver_options = dict(self.solver_options)
+        new._subsystems = list(self._subsystems)
         for key, value in changes.items():
             if key == "horizon":
                 key = "N"
@@ -405,6 +493,9 @@ class Problem:
         for sc in self._scenarios.values():
             self._validate_scenario(sc)
         self._check_hessian()
+        if self._allocation is not None or self._subsystems or self._auxiliary is not None:
+            from .decomposition import validate_decomposition
+            validate_decomposition(self)
 
     def _check_free(self, what, expr, allowed, hint):
         allowed_vars = set()
@@ -417,8 +508,10 @@ class Problem:
 
     def _validate_scenario(self, sc: Scenario) -> None:
         where = f"scenario {sc.name!r}"
-        if not isinstance(sc.name, str) or not _IDENT.match(sc.name.replace("-", "_")):
-            raise ProblemError(f"{where}: the name must be letters, digits, '_' or '-'")
+        if not isinstance(sc.name, str) or not _IDENT.match(
+                sc.name.replace("-", "_").replace(".", "_")):
+            raise ProblemError(f"{where}: the name must be letters, digits, '_', '-' or '.' "
+                               "(starting with a letter or '_')")
         duration = _finite_number(sc.duration, f"{where} duration")
         if duration < self.sample_time:
             raise ProblemError(f"{where}: duration {duration} shorter than one sample")

@@ -36,6 +36,8 @@ def max_rel_dev(a: np.ndarray, b: np.ndarray) -> float:
     a, b = np.atleast_2d(a), np.atleast_2d(b)
     if a.shape != b.shape:
         return float("inf")
+    if a.size == 0:
+        return 0.0
     scale = np.max(np.abs(b), axis=1)
     scale = np.where(scale > 0, scale, 1.0)
     dev = np.max(np.abs(a - b), axis=1) / scale

@@ -76,7 +76,7 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
     ax_res.set_title("residual norm ||F||")
     ax_res.set_xlabel("t [s]")
     ax_res.legend(fontsize=8)
-    from .solvers.cgmres import STATUS_NAMES
+    from .status import STATUS_NAMES
     for k, (label, tr) in enumerate(runs.items()):
         labelled = False
         for row, (bit, name) in enumerate(STATUS_NAMES.items()):

@@ -15,7 +15,7 @@ from . import build, harness
 from .closed_loop import RunSettings, Trajectory, simulate
 from .dsl import Problem
 from .metrics import max_rel_dev, tracking_mse
-from .solvers.cgmres import DIVERGED, STATUS_NAMES
+from .status import DIVERGED, STATUS_NAMES
 
 DEFAULT_TOLERANCE = 1e-8
 
@@ -99,7 +99,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
                   record_solution=True)
     c = h.closed_loop(settings, work, record_solution=oracle is not None)
     replayed = h.replay(settings, py.replay_trace(), work)
-    n = pr.N * pr.nu
+    n = generated.solver.solution_size(pr, generated.options)
     step_dev = max_rel_dev(replayed[:, 3:3 + n], py.solution[:, :n])
     step_rate_dev = max_rel_dev(replayed[:, 3 + n:], py.solution[:, n:])
     state_dev = max_rel_dev(c.x, py.x)

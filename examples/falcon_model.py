@@ -1,6 +1,6 @@
 """The Saab SeaEye Falcon in the local level plane (dissertation chapter 2), shared by the
 Falcon examples: Table 2.1, the model (2.32)/(2.34), the reference augmentation (6.3) and the
-backstepping tracking law (4.33)-(4.43)."""
+backstepping tracking law (4.33)-(4.43) with its Lyapunov function V2 (4.39)."""
 
 import casadi as ca
 
@@ -57,6 +57,23 @@ def reference(xd, yd):
     return ref
 
 
+def _tracking_errors(x, ref):
+    """eta~ = eta - eta_d and s = eta' - eta_r' with eta_r' = eta_d' - eta~ (4.33)."""
+    eta, nu = ca.vertcat(x[0], x[1], x[2]), ca.vertcat(x[3], x[4], x[5])
+    eta_err = eta - ref[0:3]
+    eta_d_dot = rotation(ref[2]) @ ref[3:6]
+    return eta_err, rotation(x[2]) @ nu - (eta_d_dot - eta_err)
+
+
+def lyapunov_v2(p, x, ref, Kp=1.0):
+    """V2 of (4.39): 1/2 s^T M*(psi) s + 1/2 eta~^T Kp eta~, M* = R M R^T."""
+    ref = ca.vertcat(*ref)
+    eta_err, s = _tracking_errors(x, ref)
+    R = rotation(x[2])
+    M = ca.diag(ca.vertcat(p["Mu"], p["Mv"], p["Mr"]))
+    return 0.5 * ca.dot(s, R @ M @ R.T @ s) + 0.5 * Kp * ca.dot(eta_err, eta_err)
+
+
 def backstepping_law(p, x, ref, ref_rate, Kp=1.0, Kd=1.0):
     """The backstepping tracking law (4.43), with eta_r' = eta_d' - (eta - eta_d) (4.33).
 
@@ -65,16 +82,14 @@ def backstepping_law(p, x, ref, ref_rate, Kp=1.0, Kd=1.0):
     the chain rule through ref_rate, so the law needs no derivatives beyond the reference's
     own rate. Returns the generalized force tau (3 entries); g = 0 for the Falcon."""
     ref, ref_rate = ca.vertcat(*ref), ca.vertcat(*ref_rate)
-    eta, nu = ca.vertcat(x[0], x[1], x[2]), ca.vertcat(x[3], x[4], x[5])
-    eta_d, nu_d = ref[0:3], ref[3:6]
+    nu, nu_d = ca.vertcat(x[3], x[4], x[5]), ref[3:6]
     R = rotation(x[2])
     eta_d_dot = rotation(ref[2]) @ nu_d
     eta_d_ddot = ca.jacobian(eta_d_dot, ref) @ ref_rate
-    eta_err = eta - eta_d
+    eta_err, s = _tracking_errors(x, ref)
     eta_dot = R @ nu
     eta_r_dot = eta_d_dot - eta_err
     nu_r = R.T @ eta_r_dot
-    s = eta_dot - eta_r_dot
     dRT = ca.jacobian(ca.reshape(R.T, 9, 1), x[2])
     RT_dot = ca.reshape(dRT, 3, 3) * x[5]
     nu_r_dot = RT_dot @ eta_r_dot + R.T @ (eta_d_ddot - (eta_dot - eta_d_dot))

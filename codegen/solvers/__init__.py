@@ -5,9 +5,9 @@ controller(problem, options, ocp, scenario) (the Python reference), generated_fi
 harness_files(...) (the C sources and the harness binding)."""
 
 from ..errors import UsageError
-from . import cgmres
+from . import cgmres, dmpc
 
-SOLVERS = {"cgmres": cgmres}
+SOLVERS = {"cgmres": cgmres, "dmpc": dmpc}
 
 
 def get(name: str):

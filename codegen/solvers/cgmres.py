@@ -31,22 +31,9 @@ from ..errors import ProblemError, UsageError
 from ..horizon import StageReference
 from ..symbolic import OcpFunctions
 from ..vec import dot, norm
-
-# Status flags (bit mask), identical in the generated C.
-OK = 0
-NONFINITE_INPUT = 1
-DIVERGED = 2
-CLIPPED = 4
-BAD_TIME = 8
-NOT_INITIALIZED = 16
-NO_REFERENCE = 32
-BAD_ARGUMENT = 64
-RECOVERED = 128
-FALLBACK = 256
-STATUS_NAMES = {NONFINITE_INPUT: "nonfinite_input", DIVERGED: "diverged",
-                CLIPPED: "barrier_clipped", BAD_TIME: "bad_time",
-                NOT_INITIALIZED: "not_initialized", NO_REFERENCE: "no_reference",
-                BAD_ARGUMENT: "bad_argument", RECOVERED: "recovered", FALLBACK: "fallback"}
+from ..status import (BAD_ARGUMENT, BAD_TIME, CLIPPED, DIVERGED, FALLBACK,  # noqa: F401
+                      NO_REFERENCE, NONFINITE_INPUT, NOT_INITIALIZED, OK, RECOVERED,
+                      STATUS_NAMES)
 
 
 @dataclass(frozen=True)
@@ -732,6 +719,11 @@ class CGMRESController:
         self.U, self.Udot = U.copy(), Udot.copy()
         self._F0_prev = None
         return OK
+
+
+def solution_size(problem: Problem, options: CGMRESOptions) -> int:
+    """Entries of the solver state compared step by step (U; the rest is Udot, mu)."""
+    return problem.N * problem.nu
 
 
 def bound_kind(inp) -> int:

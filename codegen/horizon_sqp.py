@@ -1,0 +1,167 @@
+"""Fixed-iteration solver of one horizon problem (a decomposition.Instance): single shooting,
+Gauss-Newton SQP (the cost's exact Hessian through the linearized prediction), a box QP per
+iteration solved by a primal-dual interior point method with Mehrotra's predictor-corrector
+and a fixed number of iterations, and an Armijo backtracking on the exact cost.
+
+    min_V  sum_k l(z_k, v_k, theta_k) + l_N(z_N, theta_N)
+    s.t.   z_{k+1} = phi(z_k, v_k, theta_k),  lo_k <= v_k <= hi_k
+
+Every iteration count is fixed (sqp iterations, QP iterations, backtracks), so the cost of a
+solve does not depend on the data. The decisions stay strictly inside the bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SqpSettings:
+    qp_iterations: int = 15      # interior point iterations per QP
+    backtracks: int = 8          # step halvings at most per SQP iteration
+    armijo: float = 1e-4         # sufficient decrease: J(V + a d) <= J(V) + armijo a g'd
+    fraction: float = 0.995      # fraction to the boundary of the interior point steps
+    regularization: float = 1e-9  # added to the QP Hessian's diagonal, relative to its largest
+    margin: float = 1e-6         # decisions stay this fraction of the bound width inside
+
+
+class HorizonSolver:
+    """Solves one Instance over a horizon of N stages; params/weights are arrays owned by the
+    controller (runtime settable)."""
+
+    def __init__(self, instance, N: int, settings: SqpSettings):
+        self.inst, self.N, self.s = instance, N, settings
+        self.n, self.m = instance.n, instance.m
+        self._stage = instance.stage.map(N)
+        self._value = instance.stage_value.map(N)
+        self.last_qp_residual = math.nan
+
+    # ---- prediction and cost ---------------------------------------------------------------
+    def cost(self, z0, V, Theta, params, weights) -> float:
+        """Exact cost of V (N x m) from z0; Theta: (N + 1) x q stage data."""
+        Z = self._rollout(z0, V, Theta, params, weights)
+        _, ell = self._value(Z[:-1].T, V.T, Theta[:-1].T, params, weights)
+        lN = self.inst.terminal_value(Z[-1], Theta[-1], params, weights)
+        return float(np.sum(np.array(ell))) + float(lN)
+
+    def _rollout(self, z0, V, Theta, params, weights) -> np.ndarray:
+        Z = np.zeros((self.N + 1, self.n))
+        Z[0] = z0
+        for k in range(self.N):
+            nxt, _ = self.inst.stage_value(Z[k], V[k], Theta[k], params, weights)
+            Z[k + 1] = np.array(nxt).ravel()
+        return Z
+
+    # ---- one SQP iteration -----------------------------------------------------------------
+    def _quadratic_model(self, z0, V, Theta, params, weights):
+        """H, g of the condensed Gauss-Newton model in dV (vector of N*m), and the cost."""
+        N, n, m = self.N, self.n, self.m
+        Z = self._rollout(z0, V, Theta, params, weights)
+        out = self._stage(Z[:-1].T, V.T, Theta[:-1].T, params, weights)
+        _, A, Bm, ell, lz, lv, lzz, lzv, lvv = (np.array(o) for o in out)
+        A = A.reshape(n, N, n).transpose(1, 0, 2)
+        Bm = Bm.reshape(n, N, m).transpose(1, 0, 2)
+        lzz = lzz.reshape(n, N, n).transpose(1, 0, 2)
+        lzv = lzv.reshape(n, N, m).transpose(1, 0, 2)
+        lvv = lvv.reshape(m, N, m).transpose(1, 0, 2)
+        lz, lv = lz.T, lv.T
+        lN, lNz, lNzz = (np.array(o) for o in self.inst.terminal(Z[-1], Theta[-1], params,
+                                                                 weights))
+        nv = N * m
+        H = np.zeros((nv, nv))
+        g = np.zeros(nv)
+        S = np.zeros((n, nv))  # d z_k / d V
+        for k in range(N):
+            cols = slice(k * m, (k + 1) * m)
+            SQ = S.T @ lzz[k]
+            H += SQ @ S
+            cross = S.T @ lzv[k]
+            H[:, cols] += cross
+            H[cols, :] += cross.T
+            H[cols, cols] += lvv[k]
+            g += S.T @ lz[k]
+            g[cols] += lv[k]
+            S = A[k] @ S
+            S[:, cols] += Bm[k]
+        H += S.T @ lNzz @ S
+        g += S.T @ lNz.ravel()
+        J = float(np.sum(ell)) + float(lN.item())
+        return H, g, J
+
+    def solve(self, z0, V, Theta, lo, hi, params, weights, iterations: int):
+        """`iterations` SQP iterations from V (N x m, strictly inside lo/hi, also N x m).
+        Returns (V, cost, step norm of the last iteration)."""
+        s = self.s
+        V = np.array(V, dtype=float)
+        width = hi - lo
+        lo_in, hi_in = lo + s.margin * width, hi - s.margin * width
+        V = np.minimum(np.maximum(V, lo_in), hi_in)
+        step_norm = 0.0
+        J = self.cost(z0, V, Theta, params, weights)
+        for _ in range(iterations):
+            H, g, J = self._quadratic_model(z0, V, Theta, params, weights)
+            d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s)
+            slope = float(g @ d)
+            d = d.reshape(V.shape)
+            alpha, accepted = 1.0, False
+            for _ in range(s.backtracks + 1):
+                trial = V + alpha * d
+                Jt = self.cost(z0, trial, Theta, params, weights)
+                if math.isfinite(Jt) and Jt <= J + s.armijo * alpha * min(slope, 0.0):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            step_norm = float(np.linalg.norm(alpha * d)) if accepted else 0.0
+            if accepted:
+                V, J = np.minimum(np.maximum(trial, lo_in), hi_in), Jt
+        return V, J, step_norm
+
+
+def box_qp(H, g, lo, hi, s: SqpSettings) -> np.ndarray:
+    """min 1/2 d'Hd + g'd s.t. lo < d < hi (lo < hi): Mehrotra predictor-corrector with a
+    fixed number of iterations, strictly interior iterates. The C solver does the same
+    operations (in its own summation order: results agree to rounding)."""
+    n = g.size
+    H = H + (s.regularization * max(1.0, float(np.max(np.abs(np.diag(H)))))) * np.eye(n)
+    width = hi - lo
+    d = np.minimum(np.maximum(np.zeros(n), lo + 0.05 * width), hi - 0.05 * width)
+    scale = max(float(np.max(np.abs(H @ d + g))), 1e-12)
+    zl = np.full(n, scale)
+    zu = np.full(n, scale)
+    sl, su = d - lo, hi - d  # kept as variables: recomputing them near a bound cancels
+    for _ in range(s.qp_iterations):
+        r = H @ d + g - zl + zu
+        mu = (zl @ sl + zu @ su) / (2 * n)
+        try:
+            L = np.linalg.cholesky(H + np.diag(zl / sl + zu / su))
+        except np.linalg.LinAlgError:
+            return np.zeros(n)  # not positive definite (non-finite data): no step
+
+        def direction(rl, ru):
+            rhs = -r + rl / sl - ru / su
+            dd = np.linalg.solve(L.T, np.linalg.solve(L, rhs))
+            return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su
+
+        dd, dzl, dzu = direction(-zl * sl, -zu * su)
+        a = _max_step(sl, su, zl, zu, dd, dzl, dzu, 1.0)
+        mu_aff = ((sl + a * dd) @ (zl + a * dzl) + (su - a * dd) @ (zu + a * dzu)) / (2 * n)
+        sigma = (mu_aff / mu) ** 3
+        dd, dzl, dzu = direction(-zl * sl + sigma * mu - dd * dzl,
+                                 -zu * su + sigma * mu + dd * dzu)
+        a = _max_step(sl, su, zl, zu, dd, dzl, dzu, s.fraction)
+        d, zl, zu = d + a * dd, zl + a * dzl, zu + a * dzu
+        sl, su = sl + a * dd, su - a * dd
+    return d
+
+
+def _max_step(sl, su, zl, zu, dd, dzl, dzu, fraction) -> float:
+    """The largest a <= 1 keeping slacks and multipliers positive, times `fraction`."""
+    a = 1.0
+    for v, dv in ((sl, dd), (su, -dd), (zl, dzl), (zu, dzu)):
+        neg = dv < 0
+        if np.any(neg):
+            a = min(a, fraction * float(np.min(-v[neg] / dv[neg])))
+    return a

@@ -1,0 +1,401 @@
+"""Distributed NMPC (dissertation section 6.3): the centralized NMPC over the inputs (6.21),
+the parallel DMPC (Algorithm 8), the sequential mDMPC with contraction constraints
+(Algorithm 9), and the auxiliary Lyapunov-based law alone (BSC). Python reference.
+
+Per update at t_k with the measured x:
+- nmpc: the centralized instance warm-started from the shifted previous solution;
+- dmpc / mdmpc: assumed forces tau^ = the previous forces shifted by one stage (the last
+  repeated) (6.28), assumed states x^ predicted from x with them; each subsystem j solves its
+  instance for its force over the horizon (z = shared states + its own; theta = p, x^, tau^,
+  tau_ref). dmpc: all from the same assumed data (parallel), tau_ref = 0. mdmpc: one after the
+  other, each seeing the forces already decided this sample (and x^ re-predicted with them),
+  tau_ref = tau_d (6.29), and the contraction constraint on its first force
+      c_j (tau_j - h_j) + sum_{i<j} c_i (tau_i - h_i) <= 0,   c = (df/dtau)^T dV/dx
+  (6.30e-6.32e) at the measured state; when no force inside the bound satisfies it, the force
+  is fixed at the bound that comes closest and the update reports CONTRACTION_RELAXED;
+- bsc: tau = h(x, p, pdot) saturated to |tau_j| <= tau_max (LAW_SATURATED when it was).
+The input applied is u = B^+ tau_0; |tau_j| <= tau_max = u_max / ||B^+||_inf keeps |u| <= u_max.
+Initialization: the centralized instance solved from zero with more iterations; its forces
+B U are the first assumed forces.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+
+from .. import __version__, emit
+from ..decomposition import Decomposition
+from ..dsl import Problem
+from ..errors import ProblemError, UsageError
+from ..horizon import StageReference
+from ..horizon_sqp import HorizonSolver, SqpSettings
+from ..status import (BAD_ARGUMENT, BAD_TIME, CONTRACTION_RELAXED, DIVERGED, LAW_SATURATED,
+                      NO_REFERENCE, NONFINITE_INPUT, NOT_INITIALIZED, OK)
+
+CONTROLLERS = ("nmpc", "dmpc", "mdmpc", "bsc")
+
+
+@dataclass(frozen=True)
+class DmpcOptions:
+    controller: str = "dmpc"        # nmpc | dmpc | mdmpc | bsc
+    sqp_iterations: int = 2         # SQP iterations per subproblem (or centralized) update
+    init_iterations: int = 20       # SQP iterations of the centralized solve at init
+    qp_iterations: int = 15
+    backtracks: int = 8
+    armijo: float = 1e-4
+    fraction: float = 0.995
+    regularization: float = 1e-9
+    margin: float = 1e-6
+
+    def validated(self, problem: Problem) -> "DmpcOptions":
+        if self.controller not in CONTROLLERS:
+            raise UsageError(f"controller {self.controller!r}: choose one of "
+                             + ", ".join(CONTROLLERS))
+        for name in ("sqp_iterations", "init_iterations", "qp_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ProblemError(f"solver option {name} = {v!r}: must be a positive integer")
+        if not isinstance(self.backtracks, int) or self.backtracks < 0:
+            raise ProblemError(f"solver option backtracks = {self.backtracks!r}: must be a "
+                               "non-negative integer")
+        for name, lo, hi in (("armijo", 0.0, 0.5), ("fraction", 0.0, 1.0),
+                             ("margin", 0.0, 0.01)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and lo < v < hi):
+                raise ProblemError(f"solver option {name} = {v!r}: must be in ({lo}, {hi})")
+        if not (isinstance(self.regularization, (int, float)) and 0 <= self.regularization < 1):
+            raise ProblemError(f"solver option regularization = {self.regularization!r}: must "
+                               "be in [0, 1)")
+        if problem.allocation is None:
+            raise ProblemError(f"problem {problem.name!r}: the distributed solvers need an "
+                               "input allocation and subsystems (set_allocation, "
+                               "add_subsystem)")
+        if self.controller in ("mdmpc", "bsc") and problem.auxiliary is None:
+            raise ProblemError(f"controller {self.controller}: needs an auxiliary law "
+                               "(problem.set_auxiliary_law(law, lyapunov))")
+        return self
+
+    @property
+    def sqp(self) -> SqpSettings:
+        return SqpSettings(self.qp_iterations, self.backtracks, self.armijo, self.fraction,
+                           self.regularization, self.margin)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS = {"default": DmpcOptions()}
+DEFAULT_PRESET = "default"
+
+
+def options_for(problem: Problem, preset: str | None = None, single_precision: bool = False,
+                **overrides) -> DmpcOptions:
+    name = preset or DEFAULT_PRESET
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r} for the dmpc solver; choose one of "
+                         + ", ".join(PRESETS))
+    known = {f.name for f in fields(DmpcOptions)}
+    if single_precision:
+        raise UsageError("the distributed solvers are generated in double precision only "
+                         "for now (--float applies to cgmres)")
+    merged = {**problem.solver_options, **overrides}
+    unknown = [k for k in merged if k not in known]
+    if unknown:
+        raise ProblemError(f"unknown dmpc solver option {unknown[0]!r}; known: "
+                           + ", ".join(sorted(known)))
+    return replace(PRESETS[name], **merged).validated(problem)
+
+
+class DistributedController:
+    """Python reference of the distributed solvers (one controller kind per instance)."""
+
+    def __init__(self, problem: Problem, options: DmpcOptions, reference=None,
+                 decomposition: Decomposition | None = None):
+        self.problem, self.opts = problem, options
+        self.dec = dec = decomposition or Decomposition(problem)
+        self.kind = options.controller
+        self.N, self.nx, self.nu, self.nref = problem.N, problem.nx, problem.nu, problem.nref
+        self.nf = dec.nforce
+        if problem.reference_mode == "runtime":
+            raise UsageError("the distributed solvers support compiled references only")
+        self.horizon = StageReference(problem, 0.0, reference)
+        self.central = HorizonSolver(dec.central, self.N, options.sqp)
+        self.subs = [HorizonSolver(inst, self.N, options.sqp) for inst in dec.subsystems]
+        self.B, self.B_pinv = dec.B, dec.B_pinv
+        self.tau_max = problem.force_bound
+        self.u_lo = np.array([i.lower for i in problem.input_specs])
+        self.u_hi = np.array([i.upper for i in problem.input_specs])
+        self._assumed = dec.assumed_step
+        self._aux = dec.auxiliary
+        self._tau_d = dec.force_reference if problem.auxiliary is not None else None
+        self.params = problem.default_parameters()
+        self.weights = problem.default_weights()
+        self.initialized = False
+        self.U = np.zeros((self.N, self.nu))    # centralized solution (nmpc, init)
+        self.T = np.zeros((self.N, self.nf))    # forces over the horizon (distributed)
+        self.residual_norm = math.nan
+        self.relaxed = 0                        # mdmpc: contraction constraints relaxed so far
+
+    # ---- runtime settings ------------------------------------------------------------------
+    def set_parameter(self, index: int, value: float) -> int:
+        return self._set(self.params, index, value)
+
+    def set_weight(self, index: int, value: float) -> int:
+        return self._set(self.weights, index, value)
+
+    @staticmethod
+    def _set(array, index, value) -> int:
+        if not 0 <= index < array.size:
+            return BAD_ARGUMENT
+        if not math.isfinite(value):
+            return NONFINITE_INPUT
+        array[index] = value
+        return OK
+
+    def stage_times(self, t: float) -> np.ndarray:
+        return self.horizon.stage_times(t, t)
+
+    # ---- the controller --------------------------------------------------------------------
+    def _reference(self, t):
+        finite, (P, Pdot, _, _), anchor = self.horizon.evaluate(t, 0.0)
+        if finite:
+            self.horizon.commit(anchor)
+        return finite, P.reshape(self.N + 1, self.nref), Pdot.reshape(self.N + 1, self.nref)
+
+    def _box(self, lo, hi):
+        return np.tile(lo, (self.N, 1)), np.tile(hi, (self.N, 1))
+
+    def init(self, t: float, x) -> tuple[np.ndarray, int]:
+        x = np.array(x, dtype=float)
+        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+            return np.zeros(self.nu), NONFINITE_INPUT
+        finite, P, Pdot = self._reference(t)
+        if not finite:
+            return np.zeros(self.nu), NONFINITE_INPUT
+        self.t_prev = t
+        self.initialized = True
+        if self.kind == "bsc":
+            return self._bsc(x, P, Pdot)
+        lo, hi = self._box(self.u_lo, self.u_hi)
+        self.U, J, step = self.central.solve(x, np.zeros((self.N, self.nu)), P, lo, hi,
+                                             self.params, self.weights,
+                                             self.opts.init_iterations)
+        self.T = self.U @ self.B.T
+        self.residual_norm = step
+        if self.kind == "nmpc":
+            return self._output(self.U[0]), OK
+        return self._distributed(x, P, Pdot, shift=False)
+
+    def update(self, t: float, x) -> tuple[np.ndarray, int]:
+        x = np.array(x, dtype=float)
+        if not self.initialized:
+            return np.zeros(self.nu), NOT_INITIALIZED
+        u_prev = self._output(self.U[0]) if self.kind == "nmpc" else \
+            self._output(self.T[0], forces=True)
+        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+            return u_prev, NONFINITE_INPUT
+        if not t > self.t_prev:
+            return u_prev, BAD_TIME
+        finite, P, Pdot = self._reference(t)
+        if not finite:
+            return u_prev, NONFINITE_INPUT
+        self.t_prev = t
+        if self.kind == "bsc":
+            return self._bsc(x, P, Pdot)
+        if self.kind == "nmpc":
+            lo, hi = self._box(self.u_lo, self.u_hi)
+            warm = np.vstack([self.U[1:], self.U[-1:]])
+            U, J, step = self.central.solve(x, warm, P, lo, hi, self.params, self.weights,
+                                            self.opts.sqp_iterations)
+            if not np.all(np.isfinite(U)):
+                return u_prev, DIVERGED
+            self.U, self.residual_norm = U, step
+            return self._output(U[0]), OK
+        return self._distributed(x, P, Pdot, shift=True)
+
+    def _output(self, v, forces: bool = False) -> np.ndarray:
+        """The input to apply: u itself, or B^+ tau; clipped to the bounds (a no-op unless
+        rounding pushed it out)."""
+        u = self.B_pinv @ v if forces else np.array(v, dtype=float)
+        return np.where(np.isfinite(u), np.minimum(np.maximum(u, self.u_lo), self.u_hi), 0.0)
+
+    def _bsc(self, x, P, Pdot):
+        h, _ = self._aux(x, P[0], Pdot[0], self.params)
+        h = np.array(h).ravel()
+        if not np.all(np.isfinite(h)):
+            return self._output(np.zeros(self.nf), forces=True), DIVERGED
+        tau = np.minimum(np.maximum(h, -self.tau_max), self.tau_max)
+        self.T = np.tile(tau, (self.N, 1))
+        self.residual_norm = 0.0
+        status = LAW_SATURATED if np.any(tau != h) else OK
+        return self._output(tau, forces=True), status
+
+    def _assumed_states(self, x, T):
+        X = np.zeros((self.N + 1, self.nx))
+        X[0] = x
+        for k in range(self.N):
+            X[k + 1] = np.array(self._assumed(X[k], T[k], self.params)).ravel()
+        return X
+
+    def _distributed(self, x, P, Pdot, shift: bool):
+        dec, N = self.dec, self.N
+        That = np.vstack([self.T[1:], self.T[-1:]]) if shift else self.T.copy()
+        sequential = self.kind == "mdmpc"
+        if sequential:
+            tau_d = np.array(self._tau_d.map(N + 1)(P.T, Pdot.T, self.params)).T
+            h, c = (np.array(a).ravel() for a in self._aux(x, P[0], Pdot[0], self.params))
+            decided = 0.0  # sum_{i<j} c_i (tau_i - h_i)
+        else:
+            tau_d = np.zeros((N + 1, self.nf))
+        Xhat = self._assumed_states(x, That)
+        status, steps = OK, []
+        new = That.copy()
+        for j, (inst, solver) in enumerate(zip(dec.subsystems, self.subs)):
+            f = inst.force
+            if sequential and j > 0:
+                Xhat = self._assumed_states(x, new)
+            data = new if sequential else That
+            Theta = np.hstack([P, Xhat, np.vstack([data, data[-1:]]), tau_d[:, f:f + 1]])
+            lo = np.full((N, 1), -self.tau_max)
+            hi = np.full((N, 1), self.tau_max)
+            if sequential:
+                lo[0, 0], hi[0, 0], relaxed = self._contraction(c[f], h[f], decided)
+                if relaxed:
+                    status |= CONTRACTION_RELAXED
+                    self.relaxed += 1
+            V, J, step = solver.solve(x[inst.states], That[:, f:f + 1], Theta, lo, hi,
+                                      self.params, self.weights, self.opts.sqp_iterations)
+            if not np.all(np.isfinite(V)):
+                return self._output(self.T[0], forces=True), status | DIVERGED
+            new[:, f] = V[:, 0]
+            steps.append(step)
+            if sequential:
+                decided += c[f] * (V[0, 0] - h[f])
+        self.T = new
+        self.residual_norm = float(np.linalg.norm(steps))
+        return self._output(new[0], forces=True), status
+
+    def _contraction(self, c, h, decided):
+        """Bounds on the first force of a subsystem from c (v - h) + decided <= 0 and the box;
+        (lo, hi, relaxed)."""
+        lo, hi = -self.tau_max, self.tau_max
+        width = hi - lo
+        if abs(c) > 0.0:
+            limit = h - decided / c
+            if c > 0:
+                hi = min(hi, limit)
+            else:
+                lo = max(lo, limit)
+        elif decided > 0:
+            return lo, hi, True
+        thin = 1e-3 * width
+        if hi - lo >= thin:
+            return lo, hi, False
+        if hi >= lo:  # feasible but too thin for an interior point method: widen inside the box
+            mid = min(max(0.5 * (lo + hi), -self.tau_max + thin), self.tau_max - thin)
+            return mid - 0.5 * thin, mid + 0.5 * thin, False
+        # no force inside the bound satisfies it: the bound that comes closest
+        if c > 0:
+            return -self.tau_max, -self.tau_max + thin, True
+        return self.tau_max - thin, self.tau_max, True
+
+    def get_solution(self):
+        return self.U.ravel().copy(), self.T.ravel().copy()
+
+    def get_state(self) -> np.ndarray:
+        return np.concatenate([self.U.ravel(), self.T.ravel()])
+
+
+def controller(problem: Problem, options: DmpcOptions, ocp, scenario):
+    ref = ocp.reference(scenario, f"{problem.name}_reference")
+    return DistributedController(problem, options, ref)
+
+
+# ---- code generation ----------------------------------------------------------------------
+TEMPLATES = "dmpc"
+
+
+def solution_size(problem: Problem, options: DmpcOptions) -> int:
+    """Entries of the solver state compared step by step (all of it: U, then T)."""
+    return problem.N * (problem.nu + problem.nforce)
+
+
+def _context(problem: Problem, options: DmpcOptions, dec: Decomposition) -> dict:
+    offsets, off = [], 0
+    for w in problem.weight_specs:
+        offsets.append({"name": w.name, "offset": off})
+        off += len(w.default)
+    subs = [{"name": sub.name, "force": inst.force, "force_name": sub.force,
+             "states": inst.states}
+            for sub, inst in zip(problem.subsystems, dec.subsystems)]
+    return {
+        "p": problem.name, "P": problem.name.upper(), "version": __version__,
+        "nx": problem.nx, "nu": problem.nu, "N": problem.N, "nref": problem.nref,
+        "nparam": problem.nparam, "nweight": problem.nweight, "ndist": problem.ndist,
+        "nforce": dec.nforce, "nsub": len(subs), "subsystems": subs,
+        "instances": [dec.central] + dec.subsystems,
+        "opts": options, "controller_code": CONTROLLERS.index(options.controller),
+        "dtau": problem.N * problem.prediction_step / problem.N,
+        "tau_max": problem.force_bound,
+        "B": [float(v) for v in dec.B.ravel()], "B_pinv": [float(v) for v in dec.B_pinv.ravel()],
+        "inputs": problem.input_specs, "param_names": [p.name for p in problem.parameter_specs],
+        "param_defaults": list(problem.default_parameters()), "weights": offsets,
+        "weight_defaults": list(problem.default_weights()),
+        "state_names": problem.state_names, "input_names": problem.input_names,
+        "ref_names": [r.name for r in problem.reference_specs],
+        "angles": [k for k, r in enumerate(problem.reference_specs) if r.angle],
+        "state_size": solution_size(problem, options), "single_precision": False,
+    }
+
+
+def model_functions(problem: Problem, options: DmpcOptions, dec: Decomposition, ocp, scenario):
+    functions = [f for inst in [dec.central] + dec.subsystems for f in inst.functions]
+    functions += [dec.assumed_step, ocp.reference(scenario, f"{problem.name}_reference")]
+    if problem.auxiliary is not None:
+        functions += [dec.auxiliary, dec.force_reference]
+    return functions
+
+
+def generated_files(problem: Problem, options: DmpcOptions, ocp, scenario, preset: str,
+                    single_precision: bool = False) -> dict[str, str]:
+    """Every file of the generated solver folder, by name."""
+    if problem.reference_mode != "compiled":
+        raise UsageError("the distributed solvers support compiled references only")
+    p = problem.name
+    dec = Decomposition(problem)
+    functions = model_functions(problem, options, dec, ocp, scenario)
+    model = emit.casadi_sources(functions, p, f"{p}_model")
+    ctx = _context(problem, options, dec)
+    ctx["casadi"] = emit.casadi_work_sizes(functions)
+    settings = {"preset": preset, "options": options.to_dict(), "N": problem.N,
+                "step": problem.prediction_step, "scenario": scenario.name}
+    ctx["problem_hash"] = emit.problem_hash({
+        "model": model, "settings": settings, "context": {k: str(v) for k, v in ctx.items()}})
+    env = emit.environment(TEMPLATES)
+    sources = [f"{p}.c", f"{p}_model.c"]
+    files = dict(model)
+    files[f"{p}_config.h"] = emit.render(env, "config.h.j2", ctx)
+    files[f"{p}.h"] = emit.render(env, "solver.h.j2", ctx)
+    files[f"{p}.c"] = emit.render(env, "solver.c.j2", ctx)
+    files["CMakeLists.txt"] = emit.render(env, "CMakeLists.txt.j2", {**ctx, "sources": sources})
+    files["metadata.json"] = emit.metadata("dmpc", p, ctx["problem_hash"], settings, list(files))
+    return files
+
+
+def harness_files(problem: Problem, options: DmpcOptions, ocp, scenario) -> dict[str, str]:
+    p = problem.name
+    functions = [ocp.plant, ocp.reference(scenario, f"{p}_scenario_reference")]
+    files = emit.casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
+    files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
+                                      f"#define {p.upper()}_HARNESS_CONFIG_H\n"
+                                      f"#include <math.h>\n"
+                                      f"typedef double {p}_harness_real;\n"
+                                      f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
+    ctx = _context(problem, options, Decomposition(problem))
+    ctx["support_sizes"] = emit.casadi_work_sizes(functions)
+    files["harness_adapter.hpp"] = emit.render(emit.environment(TEMPLATES),
+                                               "harness_adapter.hpp.j2", ctx)
+    return files
