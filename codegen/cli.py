@@ -74,6 +74,10 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--build-dir", default=None, metavar="DIR",
                    help="cache of compiled harnesses (default: $NMPC_CODEGEN_BUILD_DIR or "
                         "~/.cache/nmpc-codegen)")
+    p.add_argument("--controller", choices=["nmpc", "dmpc", "mdmpc", "bsc"], default=None,
+                   help="distributed solvers (problems with an input allocation): centralized "
+                        "NMPC, parallel DMPC, sequential mDMPC, or the auxiliary law alone "
+                        "(default: dmpc for such problems; C/GMRES otherwise)")
 
 
 def _run_args(p: argparse.ArgumentParser, scenario_help: str) -> None:
@@ -157,7 +161,7 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="tables over sets of cases, as Markdown (docs/)",
                        formatter_class=fmt)
     r.add_argument("kind", choices=["verification", "oracle", "variants", "firmware",
-                                    "robustness"],
+                                    "robustness", "dmpc"],
                    help="verification: C vs Python and tracking, scenarios x horizons, from the "
                         "scenario's x0 and from the reference; oracle: the C solver against "
                         "IPOPT on the same OCP (MSE, suboptimality); variants: the C/GMRES "
@@ -165,7 +169,8 @@ def parser() -> argparse.ArgumentParser:
                         "firmware: ARM sizes, float against double, constant time, qemu (the "
                         "problem plus, with --also, more problems for the float table); "
                         "robustness: plant mismatch, noise and sensor faults against the "
-                        "nominal run")
+                        "nominal run; dmpc: the distributed solvers' Tables 6.4/6.5 (MSE, "
+                        "time per update, mDMPC relaxations, suboptimality against IPOPT)")
     r.add_argument("--also", action="append", default=[], metavar="PROBLEM.py",
                    help="firmware: more problems for the float against double table")
     r.add_argument("--variants", default=None, metavar="A,B",
@@ -181,6 +186,8 @@ def parser() -> argparse.ArgumentParser:
                    help="robustness: measurement noise std (one value, or one per state)")
     r.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
                    help="input bounds of the oracle")
+    r.add_argument("--no-timing", action="store_true",
+                   help="dmpc: leave out the time-per-update table")
     _problem_args(r)
     r.add_argument("--scenarios", default=None, metavar="A,B",
                    help="scenarios (default: all of the problem's)")
@@ -199,6 +206,16 @@ def _load(args):
     if args.reference_mode is not None:
         changes["reference_mode"] = args.reference_mode
     return problem.replace(**changes) if changes else problem
+
+
+def _solver(args, problem) -> tuple[str, dict]:
+    """(solver, option overrides): the distributed solvers for problems with an allocation."""
+    if args.controller is None and problem.allocation is None:
+        return "cgmres", {}
+    if problem.allocation is None:
+        raise UsageError(f"--controller {args.controller}: problem {problem.name!r} declares no "
+                         "input allocation and subsystems (see docs/dmpc.md)")
+    return "dmpc", {"controller": args.controller or "dmpc"}
 
 
 def _root(args) -> Path:
@@ -256,8 +273,9 @@ def cmd_build(args) -> int:
     problem = _load(args)
     out = Path(args.output or problem.name)
     note(f"deriving and generating {problem.name} (N = {problem.N}) into {out}/")
-    generated = build.generate(problem, out, preset=args.preset, scenario=args.scenario,
-                               single_precision=args.float)
+    solver, overrides = _solver(args, problem)
+    generated = build.generate(problem, out, solver=solver, preset=args.preset,
+                               scenario=args.scenario, single_precision=args.float, **overrides)
     root = _root(args)
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:10]
     lib_dir = root / "library" / f"{problem.name}-{key}"
@@ -275,7 +293,8 @@ def cmd_build(args) -> int:
         summary = run_summary(generated.problem, traj)
         _print_metrics(summary, f"C closed loop, scenario {settings.scenario}, "
                                 f"{summary['steps']} samples")
-        print(f"{generated.options.k_max + 3} residual evaluations per update")
+        if solver == "cgmres":
+            print(f"{generated.options.k_max + 3} residual evaluations per update")
         plot = Path(args.plot or f"{str(out).rstrip('/')}-{settings.scenario}.png")
         plot_runs(generated.problem, {"C": traj}, plot,
                   f"{problem.name}: {settings.scenario}, N = {problem.N}")
@@ -290,8 +309,12 @@ def cmd_simulate(args) -> int:
     root = _root(args)
     if args.float and args.backend != "c":
         raise UsageError("--float applies to the C backend (the Python reference is double)")
-    generated = generated_for(problem, args.scenario, args.preset, root,
-                              single_precision=args.float)
+    solver, overrides = _solver(args, problem)
+    if solver == "dmpc" and args.backend == "ipopt":
+        raise UsageError("--backend ipopt: the oracle of the distributed solvers is IPOPT per "
+                         "horizon problem, reported by `nmpc-codegen report dmpc`")
+    generated = generated_for(problem, args.scenario, args.preset, root, solver,
+                              single_precision=args.float, **overrides)
     settings = _settings(generated.problem, args)
     if args.backend == "c":
         note("building the C harness and running the closed loop")
@@ -312,7 +335,8 @@ def cmd_simulate(args) -> int:
                   f"{problem.name}: {settings.scenario}, N = {problem.N}, {args.backend}")
     if args.json:
         print(json.dumps({"backend": args.backend, "scenario": settings.scenario,
-                          "horizon": problem.N, "preset": generated.preset, **summary},
+                          "horizon": problem.N, "preset": generated.preset,
+                          "solver": solver, **overrides, **summary},
                          indent=2))
     else:
         _print_metrics(summary, f"{args.backend} closed loop, scenario {settings.scenario}, "
@@ -337,8 +361,12 @@ def cmd_verify(args) -> int:
     if args.float:
         return _verify_float(problem, args)
     note("generating, compiling the solver and the harness (cached), running both closed loops")
+    solver, overrides = _solver(args, problem)
+    if solver == "dmpc" and args.oracle:
+        raise UsageError("--oracle: the oracle of the distributed solvers is IPOPT per horizon "
+                         "problem, reported by `nmpc-codegen report dmpc`")
     report = verify(problem, args.scenario, args.preset, args.duration, args.x0,
-                    args.tolerance, _root(args),
+                    args.tolerance, _root(args), solver=solver, options=overrides,
                     progress=Progress("closed loops" + (" and oracle" if args.oracle else "")),
                     plant_overrides=dict(args.plant_param), disturbance=dict(args.disturbance),
                     oracle=args.bounds if args.oracle else None)
@@ -497,6 +525,13 @@ def cmd_report(args) -> int:
                                  f"({', '.join(problem.disturbance_names) or 'none'})")
         text = robustness_table(problem, scenarios, horizons, args.preset, _root(args), command,
                                 scales, disturbance, noise, progress)
+    elif args.kind == "dmpc":
+        from .reports import dmpc_report
+        if problem.allocation is None:
+            raise UsageError(f"report dmpc: problem {problem.name!r} declares no input "
+                             "allocation and subsystems")
+        text = dmpc_report(problem, scenarios, horizons, _root(args), command,
+                           not args.no_timing, progress)
     elif args.kind == "oracle":
         text = oracle_table(problem, scenarios, horizons, args.preset, _root(args), command,
                             args.bounds, progress)

@@ -37,7 +37,7 @@ class HorizonSolver:
         self.n, self.m = instance.n, instance.m
         self._stage = instance.stage.map(N)
         self._value = instance.stage_value.map(N)
-        self.last_qp_residual = math.nan
+        self.log = None  # a list: every solve appends its data and result (for the oracle)
 
     # ---- prediction and cost ---------------------------------------------------------------
     def cost(self, z0, V, Theta, params, weights) -> float:
@@ -110,13 +110,19 @@ class HorizonSolver:
             for _ in range(s.backtracks + 1):
                 trial = V + alpha * d
                 Jt = self.cost(z0, trial, Theta, params, weights)
-                if math.isfinite(Jt) and Jt <= J + s.armijo * alpha * min(slope, 0.0):
+                # relaxed by 1e-12 |J|: near convergence a step changes the cost at the
+                # rounding level, and C and Python must not decide differently there
+                if math.isfinite(Jt) and Jt <= J + s.armijo * alpha * min(slope, 0.0) \
+                        + 1e-12 * abs(J):
                     accepted = True
                     break
                 alpha *= 0.5
             step_norm = float(np.linalg.norm(alpha * d)) if accepted else 0.0
             if accepted:
                 V, J = np.minimum(np.maximum(trial, lo_in), hi_in), Jt
+        if self.log is not None:
+            self.log.append((np.array(z0, dtype=float), Theta.copy(), lo.copy(), hi.copy(),
+                             params.copy(), weights.copy(), V.copy(), J))
         return V, J, step_norm
 
 
@@ -165,3 +171,40 @@ def _max_step(sl, su, zl, zu, dd, dzl, dzu, fraction) -> float:
         if np.any(neg):
             a = min(a, fraction * float(np.min(-v[neg] / dv[neg])))
     return a
+
+
+class InstanceOracle:
+    """IPOPT on the same horizon problem (same prediction, cost and bounds), solved to
+    convergence: the reference for the suboptimality of the fixed-iteration solves."""
+
+    def __init__(self, instance, N: int, nparam: int, nweight: int):
+        import casadi as ca
+        n, m, q = instance.n, instance.m, instance.q
+        V = ca.SX.sym("V", N * m)
+        z0 = ca.SX.sym("z0", n)
+        Theta = ca.SX.sym("Theta", (N + 1) * q)
+        th, w = ca.SX.sym("params", nparam), ca.SX.sym("weights", nweight)
+        z, J = z0, 0
+        for k in range(N):
+            z, ell = instance.stage_value(z, V[k * m:(k + 1) * m], Theta[k * q:(k + 1) * q],
+                                          th, w)
+            J += ell
+        J += instance.terminal_value(z, Theta[N * q:], th, w)
+        self.N, self.m = N, m
+        self.solver = ca.nlpsol("oracle", "ipopt", {"x": V, "f": J,
+                                                    "p": ca.vertcat(z0, Theta, th, w)},
+                                {"ipopt.print_level": 0, "print_time": False,
+                                 "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10,
+                                 "ipopt.max_iter": 500})
+
+    def optimum(self, entry) -> float:
+        z0, Theta, lo, hi, params, weights, V, _ = entry
+        p = np.concatenate([z0, Theta.ravel(), params, weights])
+        sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())
+        return float(sol["f"])
+
+
+def suboptimality(costs: np.ndarray, optima: np.ndarray) -> np.ndarray:
+    """(J - J*) / |J*| per solve (0 where both vanish)."""
+    scale = np.maximum(np.abs(optima), 1e-12)
+    return (costs - optima) / scale

@@ -118,7 +118,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         extra = quality(generated, settings, c, oracle, progress)
         runs["IPOPT"] = extra.pop("_oracle_run")
     return {
-        "problem": pr.name, "solver": solver, "preset": generated.preset,
+        "problem": pr.name, "solver": solver, "preset": generated.preset, **(options or {}),
         "scenario": settings.scenario, "horizon": pr.N, "duration": settings.duration,
         "x0": [float(v) for v in settings.x0], "reference_mode": pr.reference_mode,
         "max_rel_step_dev": step_dev, "max_rel_step_rate_dev": step_rate_dev,

@@ -13,6 +13,7 @@ from pathlib import Path
 import casadi as ca
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 
 from codegen import Problem, ProblemError, Scenario, UsageError  # noqa: E402
 from codegen.build import generate, prepare  # noqa: E402
@@ -38,6 +39,41 @@ def tiny(**change):
     ocp.set_terminal_cost(Q[0] * (p - pd) ** 2)
     ref = c["ref"] or (lambda t: [ca.sin(t), ca.cos(t), 0][:c["ref_len"]])
     ocp.add_scenario(Scenario("wave", ref, x0=c["x0"], duration=1.0))
+    return ocp
+
+
+def distributed(**change):
+    """The Falcon with thrusters, allocation and subsystems (examples/falcon_dmpc.py, short);
+    `change` breaks one thing."""
+    from falcon_model import B, TABLE_2_1, backstepping_law, dynamics, lyapunov_v2, reference
+    c = dict(B=B, forces=["Fu", "Fv", "Fr"], R_tau=[1e-4] * 3, extra=None, bounds=500.0,
+             subsystems=[("surge", "Fu", ["u"]), ("sway", "Fv", ["v"]), ("yaw", "Fr", ["r"])],
+             aux=True, discretization="euler", lower=-500.0)
+    c.update(change)
+    ocp = Problem("fd", sample_time=0.1, horizon=3, discretization=c["discretization"])
+    x = ocp.states(["X", "Y", "psi", "u", "v", "r"])
+    u = ocp.inputs(["u1", "u2", "u3", "u4"], lower=c["lower"], upper=c["bounds"])
+    p = {name: ocp.parameter(name, value) for name, value in TABLE_2_1.items()}
+    w = ocp.disturbances(["w_u", "w_v", "w_r"])
+    Q = ocp.weight("Q", [1e5, 1e5, 1e3, 1e2, 1e2, 1e2])
+    R_tau = ocp.weight("R_tau", c["R_tau"])
+    ref = ocp.references(["Xd", "Yd", "psid", "ud", "vd", "rd"], angles=["psid"])
+    tau = ca.mtimes(ca.DM(B), ca.vertcat(*u))
+    f = dynamics(p, x, tau, w)
+    if c["extra"] is not None:
+        f = ca.vertcat(*f) + ca.vertcat(0, 0, 0, c["extra"](u), 0, 0)
+    ocp.set_dynamics(f)
+    e = ca.vertcat(*x) - ca.vertcat(*ref)
+    ocp.set_stage_cost(ca.dot(Q * e, e) + 1e-4 * ca.sumsqr(ca.vertcat(*u)))
+    ocp.set_terminal_cost(ca.dot(Q * e, e))
+    ocp.set_allocation(c["B"], c["forces"], force_weight=R_tau)
+    for name, force, states in c["subsystems"]:
+        ocp.add_subsystem(name, force=force, states=states)
+    if c["aux"]:
+        ocp.set_auxiliary_law(backstepping_law(p, x, ref, ocp.reference_rates()),
+                              lyapunov=lyapunov_v2(p, x, ref))
+    ocp.add_scenario(Scenario("sine", reference(lambda t: 0.5 * t, lambda t: ca.sin(0.5 * t)),
+                              x0=[0.5, 0, 0, 0, 0, 0], duration=1.0))
     return ocp
 
 
@@ -196,6 +232,38 @@ CASES = [
                    "oops = undefined_name + 1\n"), ["bad.py:3", "NameError"]),
     ("file-no-problem", "a problem file that defines no problem", _problem_file("x = 1\n"),
      ["define `problem = Problem"]),
+    ("dmpc-allocation-shape", "an allocation matrix of the wrong shape",
+     validate(lambda: distributed(B=[[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])),
+     ["allocation: B is 2x4, expected 3x4"]),
+    ("dmpc-force-weight", "a subproblem force weight with the wrong number of entries",
+     validate(lambda: distributed(R_tau=[1e-4, 1e-4])), ["force_weight 'R_tau'", "expected 3"]),
+    ("dmpc-unknown-force", "a subsystem deciding a force the allocation does not have",
+     validate(lambda: distributed(subsystems=[("surge", "Fu", ["u"]), ("sway", "Fv", ["v"]),
+                                              ("yaw", "Fz", ["r"])])),
+     ["subsystem 'yaw'", "force 'Fz'"]),
+    ("dmpc-state-twice", "two subsystems owning the same velocity",
+     validate(lambda: distributed(subsystems=[("surge", "Fu", ["u"]), ("sway", "Fv", ["u"]),
+                                              ("yaw", "Fr", ["r"])])),
+     ["subsystem 'sway'", "state 'u' is already owned by subsystem 'surge'"]),
+    ("dmpc-force-undecided", "a force that no subsystem decides",
+     validate(lambda: distributed(subsystems=[("surge", "Fu", ["u"]), ("sway", "Fv", ["v"])])),
+     ["force 'Fr'", "no subsystem decides it"]),
+    ("dmpc-reserved-name", "a subsystem named like the centralized problem",
+     validate(lambda: distributed(subsystems=[("central", "Fu", ["u"])])),
+     ["subsystem name 'central'", "reserved"]),
+    ("dmpc-not-through-B", "dynamics that use one thruster other than through tau = B u",
+     validate(lambda: distributed(extra=lambda u: 1e-3 * u[0])),
+     ["depend on the inputs other than through", "B u"]),
+    ("dmpc-unequal-bounds", "thrusters with bounds that are not symmetric",
+     validate(lambda: distributed(lower=-400.0)), ["input 'u1'", "same symmetric bound"]),
+    ("dmpc-rk4", "distributed NMPC with an RK4 prediction",
+     validate(lambda: distributed(discretization="rk4")), ["discretization 'rk4'", "euler"]),
+    ("dmpc-controller", "an unknown distributed controller",
+     lambda: prepare(distributed(), solver="dmpc", controller="admm"),
+     ["controller 'admm'", "nmpc, dmpc, mdmpc, bsc"]),
+    ("dmpc-no-auxiliary", "mDMPC without an auxiliary law for its contraction constraints",
+     lambda: prepare(distributed(aux=False), solver="dmpc", controller="mdmpc"),
+     ["controller mdmpc", "set_auxiliary_law"]),
 ]
 
 

@@ -227,7 +227,8 @@ class DistributedController:
         h = np.array(h).ravel()
         if not np.all(np.isfinite(h)):
             return self._output(np.zeros(self.nf), forces=True), DIVERGED
-        tau = np.minimum(np.maximum(h, -self.tau_max), self.tau_max)
+        limit = self.tau_max * (1.0 - 2.0 * self.opts.margin)  # strictly inside, like the solves
+        tau = np.minimum(np.maximum(h, -limit), limit)
         self.T = np.tile(tau, (self.N, 1))
         self.residual_norm = 0.0
         status = LAW_SATURATED if np.any(tau != h) else OK
@@ -247,6 +248,7 @@ class DistributedController:
         if sequential:
             tau_d = np.array(self._tau_d.map(N + 1)(P.T, Pdot.T, self.params)).T
             h, c = (np.array(a).ravel() for a in self._aux(x, P[0], Pdot[0], self.params))
+            self.contraction_data = (h, c)
             decided = 0.0  # sum_{i<j} c_i (tau_i - h_i)
         else:
             tau_d = np.zeros((N + 1, self.nf))
