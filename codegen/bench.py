@@ -124,43 +124,58 @@ def fit_exponent(n: list[float], y: list[float]) -> float:
     return float(np.polyfit(np.log(n), np.log(y), 1)[0])
 
 
-def run(problem, presets: list[str], horizons: list[int], scenario: str | None, root: Path,
-        min_updates: int = 1000, duration: float | None = None, profile_horizon: int | None = None,
+def configurations(problem, presets: list[str] | None = None,
+                   controllers: list[str] | None = None) -> list[tuple[str, str, str | None, dict]]:
+    """(label, solver, preset, option overrides) of each build to measure: the C/GMRES
+    presets, or for a problem with an allocation the distributed controllers."""
+    from .solvers import default_for
+    if default_for(problem) == "dmpc":
+        return [(f"dmpc/{c}", "dmpc", None, {"controller": c})
+                for c in (controllers or ["nmpc", "dmpc", "mdmpc", "bsc"])]
+    return [(f"cgmres/{p}", "cgmres", p, {}) for p in (presets or ["robust", "dissertation"])]
+
+
+def run(problem, configs: list[tuple[str, str, str | None, dict]], horizons: list[int],
+        scenario: str | None, root: Path, min_updates: int = 1000,
+        duration: float | None = None, profile_horizon: int | None = None,
         progress=None) -> dict:
-    """Wall time, instructions, floor and workspace of every (preset, N)."""
+    """Wall time, instructions, floor and workspace of every (configuration, N)."""
     from .harness import build_harness
     from .verify import generated_for
     results, profile = [], None
-    total, done = len(presets) * len(horizons), 0
+    total, done = len(configs) * len(horizons), 0
     profile_horizon = profile_horizon or (10 if 10 in horizons else horizons[len(horizons) // 2])
-    for preset in presets:
+    for label, solver, preset, overrides in configs:
         for N in horizons:
-            gen = generated_for(problem.replace(N=N), scenario, preset, root)
+            gen = generated_for(problem.replace(N=N), scenario, preset, root, solver,
+                                **overrides)
             pr = gen.problem
             harness = build_harness(gen, root)
             settings = RunSettings.from_scenario(pr, gen.scenario, duration)
             steps = settings.steps(pr.sample_time)
-            work = root / "bench" / f"{pr.name}-{preset}-N{N}-{gen.scenario.name}"
+            work = root / "bench" / f"{gen.path.name}-N{N}"
             us = wall_times_us(harness, settings, work, max(1, math.ceil(min_updates / steps)))
             base = residual_time_us(harness, settings, work)
-            row = {"solver": f"cgmres/{preset}", "preset": preset, "N": N,
+            # the floor: the model function that dominates an update, times its evaluations
+            floor_fn, evals = gen.solver.floor_function(pr, gen.options)
+            row = {"solver": label, "preset": gen.preset, "N": N,
                    "scenario": gen.scenario.name, "updates": int(us.size),
                    "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
                    "min_us": float(us.min()), "max_us": float(us.max()), "residual_us": base,
                    "median_over_residual": float(np.median(us)) / base,
-                   "residual_evals_per_update": gen.options.evals_per_update,
+                   "residual_evals_per_update": evals,
                    "workspace_bytes": harness.info()["workspace_bytes"],
                    "instructions_per_update": None}
             if valgrind_available():
                 prof = callgrind_profile(harness, settings, work / "callgrind")
-                evals = gen.options.evals_per_update
-                per_f = prof.functions.get(f"{pr.name}_residual", math.nan) / evals
-                floor = per_f * evals
-                row.update({"instructions_per_update": prof.per_update,
-                            "instructions_per_residual": per_f,
-                            "floor_instructions": floor,
-                            "overhead_above_floor": prof.per_update / floor - 1.0})
-                if N == profile_horizon and preset == presets[0]:
+                row["instructions_per_update"] = prof.per_update
+                if floor_fn is not None:
+                    per_f = prof.functions.get(floor_fn, math.nan) / evals
+                    floor = per_f * evals
+                    row.update({"instructions_per_residual": per_f,
+                                "floor_instructions": floor,
+                                "overhead_above_floor": prof.per_update / floor - 1.0})
+                if N == profile_horizon and label == configs[0][0]:
                     profile = {"solver": row["solver"], "N": N, "per_update": prof.per_update,
                                "functions": dict(sorted(prof.functions.items(),
                                                         key=lambda kv: -kv[1]))}
@@ -169,13 +184,13 @@ def run(problem, presets: list[str], horizons: list[int], scenario: str | None, 
             if progress:
                 progress(done, total)
     scaling = {}
-    for preset in presets:
-        rows = [r for r in results if r["preset"] == preset]
+    for label, *_ in configs:
+        rows = [r for r in results if r["solver"] == label]
         if len(rows) >= 2:
             ns = [r["N"] for r in rows]
-            scaling[preset] = {"time_exponent": fit_exponent(ns, [r["median_us"] for r in rows])}
+            scaling[label] = {"time_exponent": fit_exponent(ns, [r["median_us"] for r in rows])}
             if all(r["instructions_per_update"] for r in rows):
-                scaling[preset]["instructions_exponent"] = fit_exponent(
+                scaling[label]["instructions_exponent"] = fit_exponent(
                     ns, [r["instructions_per_update"] for r in rows])
     return {"results": results, "scaling": scaling, "profile": profile}
 
@@ -210,19 +225,20 @@ def markdown(report: dict, command: str, machine: str, version: str) -> str:
         lines.append("| " + " | ".join([
             f"`{r['solver']}`", str(r["N"]), str(r["updates"]), f(r["median_us"], "{:.2f}"),
             f(r["p99_us"], "{:.2f}"), f(r["residual_us"], "{:.3f}"),
-            f(r["median_over_residual"], "{:.1f}"), str(r["residual_evals_per_update"]),
+            f(r["median_over_residual"], "{:.1f}"), f(r["residual_evals_per_update"], "{}"),
             f(r["instructions_per_update"]), f(r.get("instructions_per_residual")),
             f(r.get("floor_instructions")),
             f(r.get("overhead_above_floor"), "{:.0%}"), f(r["workspace_bytes"])]) + " |")
-    lines += ["", "Floor: instructions of one residual evaluation (the CasADi residual "
-              "function, inclusive) times the residual evaluations of an update. Overhead: "
-              "the rest of the update (GMRES, bound terms, reference, safeguard) relative to "
-              "the floor.", ""]
+    lines += ["", "Floor (C/GMRES): instructions of one residual evaluation (the CasADi "
+              "residual function, inclusive) times the residual evaluations of an update. "
+              "Overhead: the rest of the update (GMRES, bound terms, reference, safeguard) "
+              "relative to the floor. The distributed solvers (`dmpc/...`) have no single "
+              "dominant function (their baseline is the centralized stage function): '-'.", ""]
     if report["scaling"]:
-        lines += ["## Scaling in N", "", "| preset | exponent of time | exponent of instructions |",
+        lines += ["## Scaling in N", "", "| solver | exponent of time | exponent of instructions |",
                   "|---|---|---|"]
-        for preset, sc in report["scaling"].items():
-            lines.append(f"| `{preset}` | {sc['time_exponent']:.2f} | "
+        for label, sc in report["scaling"].items():
+            lines.append(f"| `{label}` | {sc['time_exponent']:.2f} | "
                          f"{f(sc.get('instructions_exponent'), '{:.2f}')} |")
         lines += ["", "Fitted in log-log over the horizons above: C/GMRES with fixed iteration "
                   "counts is linear in N (exponent 1).", ""]

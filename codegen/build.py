@@ -36,21 +36,22 @@ class Generated:
                                       scenario or self.scenario)
 
 
-def prepare(problem: Problem, solver: str = "cgmres", preset: str | None = None,
+def prepare(problem: Problem, solver: str | None = None, preset: str | None = None,
             scenario: str | None = None, single_precision: bool = False, **overrides):
     """Validate the problem and the solver options; (module, preset, options, scenario)."""
     problem.validate()
-    module = solvers.get(solver)
+    module = solvers.get(solver or solvers.default_for(problem))
     preset = preset or module.DEFAULT_PRESET
     options = module.options_for(problem, preset, single_precision, **overrides)
     return module, preset, options, problem.scenario(scenario)
 
 
-def generate(problem: Problem, out: str | Path, solver: str = "cgmres",
+def generate(problem: Problem, out: str | Path, solver: str | None = None,
              preset: str | None = None, scenario: str | None = None,
              single_precision: bool = False, **overrides) -> Generated:
     """Emit the solver folder for `problem` into `out`. With a compiled reference the folder
     tracks `scenario` (default: the problem's first)."""
+    solver = solver or solvers.default_for(problem)
     module, preset, options, sc = prepare(problem, solver, preset, scenario, single_precision,
                                           **overrides)
     ocp = OcpFunctions(problem)

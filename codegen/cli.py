@@ -145,7 +145,9 @@ def parser() -> argparse.ArgumentParser:
                     "the problem's first)")
     bn.add_argument("--horizons", default="5,10,20,40,80", metavar="N,N", help="horizons")
     bn.add_argument("--presets", default="robust,dissertation", metavar="A,B",
-                    help="solver presets to measure")
+                    help="C/GMRES presets to measure")
+    bn.add_argument("--controllers", default="nmpc,dmpc,mdmpc,bsc", metavar="A,B",
+                    help="distributed controllers to measure (problems with an allocation)")
     bn.add_argument("--duration", type=float, default=None, metavar="S",
                     help="closed-loop duration (default: the scenario's)")
     bn.add_argument("--min-updates", type=_positive_int, default=1000, metavar="K",
@@ -422,29 +424,38 @@ def _ints(text: str, option: str) -> list[int]:
 def cmd_bench(args) -> int:
     from . import __version__, bench
     from .reports import machine
-    from .solvers.cgmres import PRESETS
+    from .solvers import cgmres, default_for, dmpc
     problem = _load(args)
     horizons = _ints(args.horizons, "--horizons")
     presets = args.presets.split(",")
     for preset in presets:
-        if preset not in PRESETS:
-            raise UsageError(f"unknown preset {preset!r}; choose from " + ", ".join(PRESETS))
+        if preset not in cgmres.PRESETS:
+            raise UsageError(f"unknown preset {preset!r}; choose from " + ", ".join(cgmres.PRESETS))
+    controllers = args.controllers.split(",")
+    for c in controllers:
+        if c not in dmpc.CONTROLLERS:
+            raise UsageError(f"unknown controller {c!r}; choose from " + ", ".join(dmpc.CONTROLLERS))
+    distributed = default_for(problem) == "dmpc"
+    if distributed and args.peers:
+        raise UsageError("--peers: the peers solve the C/GMRES OCP; for the distributed solvers "
+                         "the oracle is `nmpc-codegen report dmpc`")
     problem.scenario(args.scenario)
     root = _root(args)
-    report = bench.run(problem, presets, horizons, args.scenario, root, args.min_updates,
-                       args.duration, progress=Progress("bench"))
+    report = bench.run(problem, bench.configurations(problem, presets, controllers), horizons,
+                       args.scenario, root, args.min_updates, args.duration,
+                       progress=Progress("bench"))
     if args.peers:
         from . import peers
         from .closed_loop import RunSettings
         from .verify import generated_for
         gen = generated_for(problem.replace(N=args.peer_horizon), args.scenario, presets[0],
-                            root)
+                            root, "cgmres")
         settings = RunSettings.from_scenario(gen.problem, gen.scenario, args.duration)
         ours = [r for r in report["results"] if r["N"] == args.peer_horizon]
         report["peers"] = []
         for r in ours:
             from .verify import run_c
-            g = generated_for(gen.problem, args.scenario, r["preset"], root)
+            g = generated_for(gen.problem, args.scenario, r["preset"], root, "cgmres")
             mse = tracking_mse_of(g, run_c(g, settings, root))
             report["peers"].append({"peer": f"nmpc-codegen {r['solver']} (C)",
                                     "what": f"fixed {r['residual_evals_per_update']} residual "
@@ -551,14 +562,16 @@ def _verify_float(problem, args) -> int:
     """Float C against double C on the same scenario (the Python reference is double, so the
     1e-8 check does not apply): the float build must track wherever the double one tracks."""
     from .verify import float_against_double
+    solver, overrides = _solver(args, problem)
     report = float_against_double(problem, args.scenario, args.preset, args.duration, args.x0,
-                                  _root(args))
+                                  _root(args), solver, overrides)
     if args.json:
         print(json.dumps(_jsonable(report), indent=2))
     else:
+        fd = f", fd_step {report['fd_step_float']:g} in float" \
+            if report["fd_step_float"] is not None else ""
         print(f"verify --float {report['problem']} scenario {report['scenario']} N = "
-              f"{report['horizon']} ({report['preset']} preset, fd_step "
-              f"{report['fd_step_float']:g} in float)")
+              f"{report['horizon']} ({report['preset']} preset{fd})")
         _print_metrics(report["double"], "  double C")
         _print_metrics(report["float"], "  float C ")
         print(f"  largest state deviation float - double: {report['max_abs_state_dev']}")

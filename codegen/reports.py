@@ -450,7 +450,7 @@ def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
     from .verify import generated_for, run_c
 
     labels = ("X", "Y", "psi")
-    total = len(scenarios) * 4 + 3 + (len(horizons) * 4 if timing else 0)
+    total = len(scenarios) * 4 + 3 + (len(horizons) * 6 if timing else 0)
     done = [0]
 
     def tick():
@@ -529,35 +529,53 @@ def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
                      f"{np.median(sub):.2e} | {np.percentile(sub, 95):.2e} | {sub.max():.2e} |")
         tick()
     if timing:
-        from .bench import instructions_per_update, valgrind_available, wall_times_us
+        from .bench import callgrind_profile, wall_times_us
         from .harness import build_harness
         lines += ["", f"## Time per update of the C (Table 6.4), {scenarios[0]}", "",
                   "Wall time per update over 5 closed loops of 20 s (1000 updates, pinned), "
                   "and instructions per update (callgrind, one closed loop; repeatable). "
+                  "`dmpc, a core per subsystem`: the instructions on the critical path when "
+                  "each subsystem's solve runs on its own core (Algorithm 8's parallel "
+                  "step; the update minus the three solves plus the longest one). "
+                  "`constant_time off`: the backtracking stops at the first acceptable step "
+                  "(cheaper on average, data-dependent; the default evaluates every trial). "
                   "Table 6.4: MATLAB fmincon on an i7-3520M (other hardware, other solver: "
                   "for reference only).", "",
                   "| N | controller | median us | p99 us | instructions | NMPC / this (instr.) |"
                   " Table 6.4 s | MSE X, Y, psi (20 s) | MSE / NMPC's |",
                   "|---|---|---|---|---|---|---|---|---|"]
+        subs = [f"{problem.name}_{sub.name}_solve" for sub in problem.subsystems]
+        variants = [("nmpc", {}), ("dmpc", {}), ("mdmpc", {}), ("bsc", {}),
+                    ("nmpc", {"constant_time": False}), ("dmpc", {"constant_time": False})]
         for N in horizons:
             pr = problem.replace(N=N)
-            instr, mses = {}, {}
-            for ctl in ("nmpc", "dmpc", "mdmpc", "bsc"):
-                gen = generated_for(pr, scenarios[0], None, root, "dmpc", controller=ctl)
+            nmpc_instr, nmpc_mse = {}, None
+            for ctl, extra in variants:
+                gen = generated_for(pr, scenarios[0], None, root, "dmpc", controller=ctl,
+                                    **extra)
                 h = build_harness(gen, root)
                 settings = RunSettings.from_scenario(pr, gen.scenario, 20.0)
-                work = root / "dmpc-bench" / f"{ctl}-N{N}"
+                work = root / "dmpc-bench" / gen.path.name
                 t = wall_times_us(h, settings, work, repeat=5)
                 mse = tracking_mse(pr, run_c(gen, settings, root))
-                mses[ctl] = mse
-                instr[ctl] = instructions_per_update(h, settings, work) \
-                    if valgrind_available() else float("nan")
+                profile = callgrind_profile(h, settings, work)
+                key = bool(extra)
+                if ctl == "nmpc":
+                    nmpc_instr[key] = profile.per_update
+                    nmpc_mse = nmpc_mse or mse
+                name = ctl + (" (constant_time off)" if extra else "")
                 paper = dict(zip(("nmpc", "dmpc", "mdmpc"), TABLE_6_4.get(N, ())))
-                lines.append(f"| {N} | {ctl} | {np.median(t):.1f} | {np.percentile(t, 99):.1f}"
-                             f" | {instr[ctl]:,.0f} | {instr['nmpc'] / instr[ctl]:.1f} | "
-                             f"{paper.get(ctl, '')} | "
-                             + ", ".join(_fmt(mse[k]) for k in labels) + " | "
-                             + ", ".join(f"{mse[k] / mses['nmpc'][k]:.2f}" for k in labels)
-                             + " |")
+                rows = [(name, f"{np.median(t):.1f}", f"{np.percentile(t, 99):.1f}",
+                         profile.per_update)]
+                if ctl == "dmpc" and all(s in profile.functions for s in subs):
+                    solves = [profile.functions[s] for s in subs]
+                    rows.append((name.replace("dmpc", "dmpc, a core per subsystem"), "", "",
+                                 profile.per_update - sum(solves) + max(solves)))
+                for label, med, p99, instr in rows:
+                    lines.append(f"| {N} | {label} | {med} | {p99} | {instr:,.0f} | "
+                                 f"{nmpc_instr[key] / instr:.1f} | {paper.get(ctl, '')} | "
+                                 + ", ".join(_fmt(mse[k]) for k in labels) + " | "
+                                 + ", ".join(f"{mse[k] / nmpc_mse[k]:.2f}" for k in labels)
+                                 + " |")
                 tick()
     return "\n".join(lines) + "\n"

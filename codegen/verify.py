@@ -55,9 +55,11 @@ def run_summary(problem: Problem, traj: Trajectory) -> dict:
 
 
 def generated_for(problem: Problem, scenario: str | None, preset: str | None,
-                  root: Path, solver: str = "cgmres", single_precision: bool = False,
+                  root: Path, solver: str | None = None, single_precision: bool = False,
                   **overrides) -> build.Generated:
     """Generate (into the cache) the folder that `problem` needs for `scenario`."""
+    from .solvers import default_for
+    solver = solver or default_for(problem)
     sc = problem.scenario(scenario).name
     tag = "-".join([problem.name, solver, preset or "default", f"N{problem.N}",
                     problem.reference_mode, sc if problem.reference_mode == "compiled" else "any",
@@ -82,7 +84,7 @@ def run_c(generated: build.Generated, settings: RunSettings, root: Path) -> Traj
 
 def verify(problem: Problem, scenario: str | None = None, preset: str | None = None,
            duration: float | None = None, x0=None, tolerance: float = DEFAULT_TOLERANCE,
-           root: Path | None = None, solver: str = "cgmres", progress=None,
+           root: Path | None = None, solver: str | None = None, progress=None,
            plant_overrides: dict | None = None, disturbance: dict | None = None,
            options: dict | None = None, oracle: str | None = None) -> dict:
     """Run both implementations on one scenario; the report (see `passed`). `options`
@@ -118,7 +120,8 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         extra = quality(generated, settings, c, oracle, progress)
         runs["IPOPT"] = extra.pop("_oracle_run")
     return {
-        "problem": pr.name, "solver": solver, "preset": generated.preset, **(options or {}),
+        "problem": pr.name, "solver": generated.solver_name, "preset": generated.preset,
+        **(options or {}),
         "scenario": settings.scenario, "horizon": pr.N, "duration": settings.duration,
         "x0": [float(v) for v in settings.x0], "reference_mode": pr.reference_mode,
         "max_rel_step_dev": step_dev, "max_rel_step_rate_dev": step_rate_dev,
@@ -132,12 +135,14 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
 
 
 def float_against_double(problem: Problem, scenario=None, preset=None, duration=None, x0=None,
-                         root: Path | None = None) -> dict:
+                         root: Path | None = None, solver: str | None = None,
+                         options: dict | None = None) -> dict:
     """The float C closed loop next to the double C closed loop of the same scenario."""
     root = Path(root or cache_dir())
     runs, summaries, gens = {}, {}, {}
     for label, single in (("double", False), ("float", True)):
-        gens[label] = generated_for(problem, scenario, preset, root, single_precision=single)
+        gens[label] = generated_for(problem, scenario, preset, root, solver,
+                                    single_precision=single, **(options or {}))
         settings = RunSettings.from_scenario(gens[label].problem, gens[label].scenario,
                                              duration, x0)
         runs[label] = run_c(gens[label], settings, root)
@@ -148,7 +153,8 @@ def float_against_double(problem: Problem, scenario=None, preset=None, duration=
         failures.append("the float build loses track where the double build tracks")
     pr = gens["double"].problem
     return {"problem": pr.name, "scenario": settings.scenario, "horizon": pr.N,
-            "preset": gens["double"].preset, "fd_step_float": gens["float"].options.fd_step,
+            "preset": gens["double"].preset, **(options or {}),
+            "fd_step_float": getattr(gens["float"].options, "fd_step", None),
             "double": summaries["double"], "float": summaries["float"],
             "max_abs_state_dev": {n: float(v) for n, v in zip(pr.state_names, dev)},
             "passed": not failures, "failures": failures,

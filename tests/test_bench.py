@@ -5,7 +5,7 @@ import json
 import math
 
 from test_cli import cli
-from conftest import FALCON
+from conftest import FALCON, ROOT
 
 
 def test_bench_tiny_configuration(build_root, tmp_path):
@@ -26,7 +26,7 @@ def test_bench_tiny_configuration(build_root, tmp_path):
         assert r["residual_evals_per_update"] == (11 if r["preset"] == "robust" else 7)
         # The floor is part of the update: the overhead cannot be negative.
         assert r["floor_instructions"] < r["instructions_per_update"]
-    assert set(report["scaling"]) == {"robust", "dissertation"}
+    assert set(report["scaling"]) == {"cgmres/robust", "cgmres/dissertation"}
     assert report["profile"]["functions"]["falcon_cgmres_update"] > 0
     text = md.read_text()
     assert "## Per update" in text and "cgmres/robust" in text and "Scaling in N" in text
@@ -36,3 +36,19 @@ def test_bench_tiny_configuration(build_root, tmp_path):
 def test_bench_rejects_bad_horizons(build_root):
     proc = cli("bench", FALCON, "--horizons", "5,x", build_root=build_root, check=False)
     assert proc.returncode == 2 and "--horizons" in proc.stderr
+
+
+def test_bench_distributed_controllers(build_root, tmp_path):
+    proc = cli("bench", ROOT / "examples" / "falcon_dmpc.py", "--horizons", "3,4",
+               "--controllers", "dmpc,bsc", "--duration", "1", "--min-updates", "20", "--json",
+               build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert [(r["solver"], r["N"]) for r in report["results"]] == [
+        ("dmpc/dmpc", 3), ("dmpc/dmpc", 4), ("dmpc/bsc", 3), ("dmpc/bsc", 4)]
+    for r in report["results"]:
+        assert r["instructions_per_update"] > 0 and r["median_us"] > 0
+        assert r["residual_evals_per_update"] is None and "floor_instructions" not in r
+    assert set(report["scaling"]) == {"dmpc/dmpc", "dmpc/bsc"}
+    bad = cli("bench", ROOT / "examples" / "falcon_dmpc.py", "--peers", build_root=build_root,
+              check=False)
+    assert bad.returncode != 0 and "report dmpc" in bad.stderr

@@ -185,6 +185,11 @@ def test_generation_is_byte_identical_and_warning_free(falcon_dmpc, tmp_path):
                                 "-O2", "-c", str(a.path / source), "-I", str(a.path), "-o",
                                 str(tmp_path / "x.o")], check=True)
         assert "malloc" not in (a.path / "falcon_dmpc.c").read_text()
+        proc = subprocess.run(["cppcheck", "--enable=warning,portability,performance,style",
+                               "--std=c99", "--error-exitcode=1", "-q", "-I", str(a.path),
+                               *map(str, sorted(a.path.glob("*.c")))],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
         meta = json.loads((a.path / "metadata.json").read_text())
         assert meta["solver"] == "dmpc"
 
@@ -214,3 +219,62 @@ def test_fuzzed_api_under_sanitizers(falcon_dmpc, build_root, controller):
     work.mkdir(exist_ok=True)
     counts = h.fuzz(5, 1500, work)
     assert counts["violations"] == 0 and counts["updates"] > 1000
+
+
+def test_float_build_tracks_like_double(falcon_dmpc, build_root):
+    """nmpc/dmpc: the float closed loop stays within 1e-3 of the double one. mdmpc: its
+    contraction bound is a discontinuous decision (which side of the constraint, relaxed or
+    not), so float and double runs part ways; both track, with comparable MSE."""
+    from codegen.verify import float_against_double
+    for controller in ("nmpc", "dmpc", "mdmpc"):
+        r = float_against_double(falcon_dmpc, "dmpc-robust-1.3", None, 20.0, None, build_root,
+                                 "dmpc", {"controller": controller})
+        assert r["passed"] and r["float"]["tracked"], r["failures"]
+        if controller != "mdmpc":
+            assert max(r["max_abs_state_dev"].values()) < 1e-3
+        for k in ("X", "Y"):
+            assert r["float"]["mse"][k] < 1.5 * r["double"]["mse"][k]
+
+
+def test_cortex_m_builds_without_heap_or_stdio(falcon_dmpc, tmp_path):
+    from codegen.firmware import TARGETS, arm_available, arm_size
+    if arm_available():
+        pytest.fail(f"{arm_available()} (.ci/run installs it)")
+    for controller in ("dmpc", "mdmpc"):
+        for single in (False, True):
+            out = tmp_path / f"{controller}{single}"
+            build.generate(falcon_dmpc, out, solver="dmpc", controller=controller,
+                           single_precision=single)
+            for f in ("falcon_dmpc.c", "falcon_dmpc_model.c"):
+                subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror",
+                                "-Wdouble-promotion", "-Wfloat-conversion", "-c",
+                                str(out / f), "-I", str(out), "-o", str(tmp_path / "x.o")],
+                               check=True)
+            for target in TARGETS:
+                r = arm_size(out, "falcon_dmpc", target, "-Os", single,
+                             tmp_path / f"w{controller}{single}{target}")
+                assert r["forbidden_symbols"] == [] and r["data"] == 0 and r["bss"] == 0, r
+
+
+def test_update_instructions_do_not_depend_on_the_data(falcon_dmpc, build_root):
+    """constant_time (the default): every backtracking trial is evaluated, so only libm's
+    argument-dependent sin/cos cost varies."""
+    from codegen.firmware import per_update_instructions
+    from codegen.harness import build_harness
+    for controller in ("nmpc", "mdmpc"):
+        gen = generated_for(falcon_dmpc, "dmpc-robust-1.3", None, build_root, "dmpc",
+                            controller=controller)
+        h = build_harness(gen, build_root)
+        settings = RunSettings.from_scenario(gen.problem, gen.scenario, 10.0)
+        total, libm = per_update_instructions(h, settings, build_root / "ct-dmpc" / controller)
+        own = total - libm
+        assert total.size == 100
+        assert (own.max() - own.min()) / np.median(own) < 0.01
+
+
+def test_report_dmpc_without_timing(falcon_dmpc, build_root):
+    from codegen.reports import dmpc_report
+    text = dmpc_report(falcon_dmpc, ["dmpc-robust-0.7"], [5], build_root, "test", timing=False)
+    assert text.count("| dmpc-robust-0.7 |") == 4
+    assert "## Suboptimality" in text and "| mdmpc | surge, sway, yaw |" in text
+    assert "relaxed" in text

@@ -73,7 +73,8 @@ def test_cppcheck_clean(falcon, tmp_path, preset):
     need("cppcheck")
     out = tmp_path / "gen"
     generate(falcon, out, preset=preset)
-    folders = [out, ROOT / "generated" / "falcon_cgmres", ROOT / "generated" / "unicycle"]
+    folders = [out, ROOT / "generated" / "falcon_cgmres", ROOT / "generated" / "unicycle",
+               ROOT / "generated" / "falcon_dmpc"]
     for folder in folders:
         proc = subprocess.run(["cppcheck", "--enable=warning,portability,performance,style",
                                "--std=c99", "--error-exitcode=1", "-q", "-I", str(folder),

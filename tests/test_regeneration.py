@@ -9,7 +9,8 @@ from codegen.loader import load_problem
 
 ROOT = Path(__file__).resolve().parent.parent
 COMMITTED = {"falcon_cgmres": ROOT / "examples" / "falcon_cgmres.py",
-             "unicycle": ROOT / "examples" / "unicycle_cgmres.py"}
+             "unicycle": ROOT / "examples" / "unicycle_cgmres.py",
+             "falcon_dmpc": ROOT / "examples" / "falcon_dmpc.py"}
 
 
 def _files(folder: Path) -> dict:

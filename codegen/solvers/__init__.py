@@ -10,6 +10,12 @@ from . import cgmres, dmpc
 SOLVERS = {"cgmres": cgmres, "dmpc": dmpc}
 
 
+def default_for(problem) -> str:
+    """The solver of a problem when none is named: the distributed solvers for a problem
+    that declares an input allocation, C/GMRES otherwise."""
+    return "dmpc" if problem.allocation is not None else "cgmres"
+
+
 def get(name: str):
     if name not in SOLVERS:
         raise UsageError(f"unknown solver {name!r}; available: " + ", ".join(SOLVERS))

@@ -721,6 +721,11 @@ class CGMRESController:
         return OK
 
 
+def floor_function(problem: Problem, options: CGMRESOptions) -> tuple[str, int]:
+    """The model function an update is made of, and its evaluations per update (bench)."""
+    return f"{problem.name}_residual", options.evals_per_update
+
+
 def solution_size(problem: Problem, options: CGMRESOptions) -> int:
     """Entries of the solver state compared step by step (U; the rest is Udot, mu)."""
     return problem.N * problem.nu

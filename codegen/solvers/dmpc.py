@@ -49,6 +49,9 @@ class DmpcOptions:
     fraction: float = 0.995
     regularization: float = 1e-9
     margin: float = 1e-6
+    # C: evaluate every backtracking trial (the first acceptable one is taken), so that the
+    # instructions of an update do not depend on the data (same results, more work)
+    constant_time: bool = True
 
     def validated(self, problem: Problem) -> "DmpcOptions":
         if self.controller not in CONTROLLERS:
@@ -66,6 +69,9 @@ class DmpcOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and lo < v < hi):
                 raise ProblemError(f"solver option {name} = {v!r}: must be in ({lo}, {hi})")
+        if not isinstance(self.constant_time, bool):
+            raise ProblemError(f"solver option constant_time = {self.constant_time!r}: must be "
+                               "True or False")
         if not (isinstance(self.regularization, (int, float)) and 0 <= self.regularization < 1):
             raise ProblemError(f"solver option regularization = {self.regularization!r}: must "
                                "be in [0, 1)")
@@ -98,9 +104,6 @@ def options_for(problem: Problem, preset: str | None = None, single_precision: b
         raise UsageError(f"unknown preset {name!r} for the dmpc solver; choose one of "
                          + ", ".join(PRESETS))
     known = {f.name for f in fields(DmpcOptions)}
-    if single_precision:
-        raise UsageError("the distributed solvers are generated in double precision only "
-                         "for now (--float applies to cgmres)")
     merged = {**problem.solver_options, **overrides}
     unknown = [k for k in merged if k not in known]
     if unknown:
@@ -320,6 +323,11 @@ def controller(problem: Problem, options: DmpcOptions, ocp, scenario):
 TEMPLATES = "dmpc"
 
 
+def floor_function(problem: Problem, options: DmpcOptions) -> tuple[None, None]:
+    """No single model function dominates an update (bench reports no floor)."""
+    return None, None
+
+
 def solution_size(problem: Problem, options: DmpcOptions) -> int:
     """Entries of the solver state compared step by step (all of it: U, then T)."""
     return problem.N * (problem.nu + problem.nforce)
@@ -349,7 +357,7 @@ def _context(problem: Problem, options: DmpcOptions, dec: Decomposition) -> dict
         "state_names": problem.state_names, "input_names": problem.input_names,
         "ref_names": [r.name for r in problem.reference_specs],
         "angles": [k for k, r in enumerate(problem.reference_specs) if r.angle],
-        "state_size": solution_size(problem, options), "single_precision": False,
+        "state_size": solution_size(problem, options),
     }
 
 
@@ -372,8 +380,10 @@ def generated_files(problem: Problem, options: DmpcOptions, ocp, scenario, prese
     model = emit.casadi_sources(functions, p, f"{p}_model")
     ctx = _context(problem, options, dec)
     ctx["casadi"] = emit.casadi_work_sizes(functions)
+    ctx["single_precision"] = single_precision
     settings = {"preset": preset, "options": options.to_dict(), "N": problem.N,
-                "step": problem.prediction_step, "scenario": scenario.name}
+                "step": problem.prediction_step, "scenario": scenario.name,
+                "single_precision": single_precision}
     ctx["problem_hash"] = emit.problem_hash({
         "model": model, "settings": settings, "context": {k: str(v) for k, v in ctx.items()}})
     env = emit.environment(TEMPLATES)
@@ -397,6 +407,7 @@ def harness_files(problem: Problem, options: DmpcOptions, ocp, scenario) -> dict
                                       f"typedef double {p}_harness_real;\n"
                                       f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
     ctx = _context(problem, options, Decomposition(problem))
+    ctx["single_precision"] = False
     ctx["support_sizes"] = emit.casadi_work_sizes(functions)
     files["harness_adapter.hpp"] = emit.render(emit.environment(TEMPLATES),
                                                "harness_adapter.hpp.j2", ctx)
