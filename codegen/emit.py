@@ -186,3 +186,38 @@ def metadata(solver: str, problem_name: str, digest: str, settings: dict, files:
         "casadi_version": ca.__version__, "solver": solver, "problem": problem_name,
         "problem_hash": digest, "settings": settings, "files": sorted(files + ["metadata.json"]),
     }, indent=2, sort_keys=True) + "\n"
+
+
+def solver_folder(solver: str, model: dict[str, str], ctx: dict, settings: dict) -> dict[str, str]:
+    """The files of a generated solver folder from the solver's templates (config.h.j2,
+    solver.h.j2, solver.c.j2, the common CMakeLists.txt.j2) and its CasADi model sources;
+    the problem hash covers everything that defines them."""
+    p = ctx["p"]
+    ctx["problem_hash"] = problem_hash({
+        "model": model, "settings": settings, "context": {k: str(v) for k, v in ctx.items()}})
+    env = environment(solver)
+    files = dict(model)
+    files[f"{p}_config.h"] = render(env, "config.h.j2", ctx)
+    files[f"{p}.h"] = render(env, "solver.h.j2", ctx)
+    files[f"{p}.c"] = render(env, "solver.c.j2", ctx)
+    files["CMakeLists.txt"] = render(env, "CMakeLists.txt.j2",
+                                     {**ctx, "sources": [f"{p}.c", f"{p}_model.c"]})
+    files["metadata.json"] = metadata(solver, p, ctx["problem_hash"], settings, list(files))
+    return files
+
+
+def harness_support(solver: str, plant: ca.Function, scenario_reference: ca.Function,
+                    ctx: dict) -> dict[str, str]:
+    """The harness support folder: the plant and the scenario reference in C (double), and
+    the solver's harness_adapter.hpp.j2 rendered with `ctx`."""
+    p = ctx["p"]
+    functions = [plant, scenario_reference]
+    files = casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
+    files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
+                                      f"#define {p.upper()}_HARNESS_CONFIG_H\n"
+                                      f"#include <math.h>\n"
+                                      f"typedef double {p}_harness_real;\n"
+                                      f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
+    ctx = {**ctx, "support_sizes": casadi_work_sizes(functions)}
+    files["harness_adapter.hpp"] = render(environment(solver), "harness_adapter.hpp.j2", ctx)
+    return files

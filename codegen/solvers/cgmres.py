@@ -798,32 +798,12 @@ def generated_files(problem: Problem, options: CGMRESOptions, ocp: OcpFunctions,
                 "reference_mode": problem.reference_mode,
                 "scenario": scenario.name if problem.reference_mode == "compiled" else None,
                 "single_precision": single_precision}
-    ctx["problem_hash"] = emit.problem_hash({
-        "model": model, "settings": settings, "context": {k: str(v) for k, v in ctx.items()}})
-    env = emit.environment(TEMPLATES)
-    sources = [f"{p}.c", f"{p}_model.c"]
-    files = dict(model)
-    files[f"{p}_config.h"] = emit.render(env, "config.h.j2", ctx)
-    files[f"{p}.h"] = emit.render(env, "solver.h.j2", ctx)
-    files[f"{p}.c"] = emit.render(env, "solver.c.j2", ctx)
-    files["CMakeLists.txt"] = emit.render(env, "CMakeLists.txt.j2", {**ctx, "sources": sources})
-    files["metadata.json"] = emit.metadata("cgmres", p, ctx["problem_hash"], settings, list(files))
-    return files
+    return emit.solver_folder(TEMPLATES, model, ctx, settings)
 
 
 def harness_files(problem: Problem, options: CGMRESOptions, ocp: OcpFunctions,
                   scenario) -> dict[str, str]:
     """The harness support folder: plant and scenario reference in C, and the adapter."""
-    p = problem.name
-    functions = [ocp.plant, ocp.reference(scenario, f"{p}_scenario_reference")]
-    files = emit.casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
-    files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
-                                      f"#define {p.upper()}_HARNESS_CONFIG_H\n"
-                                      f"#include <math.h>\n"
-                                      f"typedef double {p}_harness_real;\n"
-                                      f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
-    ctx = _context(problem, options, "")
-    ctx["support_sizes"] = emit.casadi_work_sizes(functions)
-    files["harness_adapter.hpp"] = emit.render(emit.environment(TEMPLATES),
-                                               "harness_adapter.hpp.j2", ctx)
-    return files
+    return emit.harness_support(TEMPLATES, ocp.plant,
+                                ocp.reference(scenario, f"{problem.name}_scenario_reference"),
+                                _context(problem, options, ""))

@@ -33,7 +33,7 @@ from ..errors import ProblemError, UsageError
 from ..horizon import StageReference
 from ..horizon_sqp import HorizonSolver, SqpSettings
 from ..status import (BAD_ARGUMENT, BAD_TIME, CONTRACTION_RELAXED, DIVERGED, LAW_SATURATED,
-                      NO_REFERENCE, NONFINITE_INPUT, NOT_INITIALIZED, OK)
+                      NONFINITE_INPUT, NOT_INITIALIZED, OK)
 
 CONTROLLERS = ("nmpc", "dmpc", "mdmpc", "bsc")
 
@@ -384,31 +384,12 @@ def generated_files(problem: Problem, options: DmpcOptions, ocp, scenario, prese
     settings = {"preset": preset, "options": options.to_dict(), "N": problem.N,
                 "step": problem.prediction_step, "scenario": scenario.name,
                 "single_precision": single_precision}
-    ctx["problem_hash"] = emit.problem_hash({
-        "model": model, "settings": settings, "context": {k: str(v) for k, v in ctx.items()}})
-    env = emit.environment(TEMPLATES)
-    sources = [f"{p}.c", f"{p}_model.c"]
-    files = dict(model)
-    files[f"{p}_config.h"] = emit.render(env, "config.h.j2", ctx)
-    files[f"{p}.h"] = emit.render(env, "solver.h.j2", ctx)
-    files[f"{p}.c"] = emit.render(env, "solver.c.j2", ctx)
-    files["CMakeLists.txt"] = emit.render(env, "CMakeLists.txt.j2", {**ctx, "sources": sources})
-    files["metadata.json"] = emit.metadata("dmpc", p, ctx["problem_hash"], settings, list(files))
-    return files
+    return emit.solver_folder(TEMPLATES, model, ctx, settings)
 
 
 def harness_files(problem: Problem, options: DmpcOptions, ocp, scenario) -> dict[str, str]:
-    p = problem.name
-    functions = [ocp.plant, ocp.reference(scenario, f"{p}_scenario_reference")]
-    files = emit.casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
-    files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
-                                      f"#define {p.upper()}_HARNESS_CONFIG_H\n"
-                                      f"#include <math.h>\n"
-                                      f"typedef double {p}_harness_real;\n"
-                                      f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
-    ctx = _context(problem, options, Decomposition(problem))
-    ctx["single_precision"] = False
-    ctx["support_sizes"] = emit.casadi_work_sizes(functions)
-    files["harness_adapter.hpp"] = emit.render(emit.environment(TEMPLATES),
-                                               "harness_adapter.hpp.j2", ctx)
-    return files
+    """The harness support folder: plant and scenario reference in C, and the adapter."""
+    ctx = {**_context(problem, options, Decomposition(problem)), "single_precision": False}
+    return emit.harness_support(TEMPLATES, ocp.plant,
+                                ocp.reference(scenario, f"{problem.name}_scenario_reference"),
+                                ctx)
