@@ -73,7 +73,7 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
     ax_u.legend(fontsize=8)
     for k, (label, tr) in enumerate(runs.items()):
         ax_res.semilogy(tr.t, np.maximum(tr.residual, 1e-16), _STYLES[k % 4], label=label)
-    ax_res.set_title("residual norm ||F||")
+    ax_res.set_title("residual norm (C/GMRES: ||F||; SQP: last step)")
     ax_res.set_xlabel("t [s]")
     ax_res.legend(fontsize=8)
     from .status import STATUS_NAMES
@@ -89,6 +89,7 @@ def plot_runs(problem: Problem, runs: dict[str, Trajectory], path: str | Path,
         ax_st.legend(fontsize=8)
     ax_st.set_yticks(range(len(STATUS_NAMES)), list(STATUS_NAMES.values()), fontsize=8)
     ax_st.set_ylim(-0.5, len(STATUS_NAMES) - 0.5)
+    ax_st.set_xlim(first.t[0], first.t[-1])  # the whole run, as the other panels
     ax_st.set_title("status flags raised")
     ax_st.set_xlabel("t [s]")
     fig.suptitle(title or problem.name)

@@ -436,6 +436,13 @@ TABLE_6_4 = {3: (0.1397, 0.0081, 0.0361), 5: (0.3641, 0.0194, 0.0960),
 DMPC_CONTROLLERS = ("bsc", "nmpc", "dmpc", "mdmpc")
 
 
+def _input_variation(run, since: float) -> float:
+    """Mean |u_k - u_{k-1}| over the inputs and the samples after `since` (chattering)."""
+    import numpy as np
+    du = np.abs(np.diff(run.u, axis=0))[run.t[1:] > since]
+    return float(du.mean()) if du.size else 0.0
+
+
 def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], root: Path,
                 command: str, timing: bool = True, progress=None) -> str:
     """Tables 6.5 and 6.4 of the dissertation reproduced with the generated C, the mDMPC
@@ -468,7 +475,8 @@ def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
              "over the run).", ""]
     lines += ["## Tracking: MSE over the first 20 s (Table 6.5)", "",
               "| scenario | controller | MSE X | MSE Y | MSE psi | Table 6.5 (X, Y, psi) | "
-              "at most Table 6.5 | max abs u | C vs Python |", "|---|---|---|---|---|---|---|---|---|"]
+              "at most Table 6.5 | max abs u | mean abs du after 3 s | C vs Python |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     relax_notes = []
     for sc in scenarios:
         for ctl in DMPC_CONTROLLERS:
@@ -480,7 +488,8 @@ def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
             c = r["_runs"]["C"]
             lines.append(f"| {sc} | {ctl} | " + " | ".join(_fmt(mse[k]) for k in labels)
                          + f" | {' / '.join(str(v) for v in ref)} | {'yes' if ok else 'no'} | "
-                         f"{np.max(np.abs(c.u)):.1f} | {r['max_rel_input_dev']:.1e} |")
+                         f"{np.max(np.abs(c.u)):.1f} | {_input_variation(c, 3.0):.1f} | "
+                         f"{r['max_rel_input_dev']:.1e} |")
             if ctl == "mdmpc":
                 hit = np.nonzero(c.status & CONTRACTION_RELAXED)[0]
                 relax_notes.append(
@@ -488,6 +497,11 @@ def dmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
                         f" (t = {', '.join(f'{c.t[k]:.1f}' for k in hit[:8])}"
                         f"{' ...' if hit.size > 8 else ''} s)" if hit.size else ""))
             tick()
+    lines += ["", "`mean abs du after 3 s`: the sample-to-sample change of the thruster forces "
+              "(N) once the transient is over; mDMPC's contraction constraints bind on "
+              "alternate samples in the mismatched scenarios, and its inputs alternate; the "
+              "centralized NMPC's surge force alternates between the limits with the lighter "
+              "plant (x0.7): see dmpc_algorithm.md.", ""]
     lines += ["", "## mDMPC: contraction constraints that could not be met", "",
               "The contraction constraint of subsystem j bounds its first force; when no force "
               "inside |tau_j| <= tau_max satisfies it (the premise of Theorem 10 fails: the "

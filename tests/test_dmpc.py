@@ -278,3 +278,20 @@ def test_report_dmpc_without_timing(falcon_dmpc, build_root):
     assert text.count("| dmpc-robust-0.7 |") == 4
     assert "## Suboptimality" in text and "| mdmpc | surge, sway, yaw |" in text
     assert "relaxed" in text
+
+
+def test_nmpc_chatter_with_the_lighter_plant_is_the_ocp_not_the_solver(falcon_dmpc, build_root):
+    """dmpc-robust-0.7: the centralized NMPC's surge force alternates between the thruster
+    limits every sample (the dissertation's weights, Q/R ~ 1e9, are near dead-beat, and the
+    plant is 30 % lighter than the model). Solving each OCP further changes nothing, so this
+    is the closed loop of the exact NMPC, not an artefact of the fixed iteration counts."""
+    from codegen.reports import _input_variation
+    variation = {}
+    for extra in ({}, {"sqp_iterations": 8, "qp_iterations": 25}):
+        gen = generated_for(falcon_dmpc, "dmpc-robust-0.7", None, build_root, "dmpc",
+                            controller="nmpc", **extra)
+        run = simulate(gen.problem, gen.controller(),
+                       RunSettings.from_scenario(gen.problem, gen.scenario, 10.0), gen.ocp)
+        variation[bool(extra)] = _input_variation(run, 3.0)
+    assert variation[False] > 500.0
+    assert variation[True] == pytest.approx(variation[False], rel=0.05)

@@ -183,9 +183,12 @@ class DistributedController:
         if self.kind == "bsc":
             return self._bsc(x, P, Pdot)
         lo, hi = self._box(self.u_lo, self.u_hi)
-        self.U, J, step = self.central.solve(x, np.zeros((self.N, self.nu)), P, lo, hi,
-                                             self.params, self.weights,
-                                             self.opts.init_iterations)
+        U, J, step = self.central.solve(x, np.zeros((self.N, self.nu)), P, lo, hi,
+                                        self.params, self.weights, self.opts.init_iterations)
+        if not np.all(np.isfinite(U)):
+            self.initialized = False
+            return np.zeros(self.nu), DIVERGED
+        self.U = U
         self.T = self.U @ self.B.T
         self.residual_norm = step
         if self.kind == "nmpc":
@@ -229,7 +232,7 @@ class DistributedController:
         h, _ = self._aux(x, P[0], Pdot[0], self.params)
         h = np.array(h).ravel()
         if not np.all(np.isfinite(h)):
-            return self._output(np.zeros(self.nf), forces=True), DIVERGED
+            return self._output(self.T[0], forces=True), DIVERGED  # the previous input
         limit = self.tau_max * (1.0 - 2.0 * self.opts.margin)  # strictly inside, like the solves
         tau = np.minimum(np.maximum(h, -limit), limit)
         self.T = np.tile(tau, (self.N, 1))
