@@ -87,34 +87,33 @@ def instructions_per_update(harness: Harness, settings: RunSettings, work: Path)
     return callgrind_profile(harness, settings, work).per_update
 
 
-def wall_times_us(harness: Harness, settings: RunSettings, work: Path, repeat: int) -> np.ndarray:
-    """Wall time of every update (us) over `repeat` closed loops, pinned to one core."""
+def _pinned_run(harness: Harness, settings: RunSettings, work: Path, mode: str,
+                what: str, **keys) -> np.ndarray:
+    """One harness run in `mode` pinned to one core; the numbers it wrote, one per line."""
     work.mkdir(parents=True, exist_ok=True)
-    out = work / "timing.txt"
-    cfg = work / "timing.cfg"
-    harness._write_config({"mode": "timing", **harness._settings(settings, None, None),
-                           "repeat": repeat, "output": out}, cfg)
+    out = work / f"{mode}.txt"
+    cfg = work / f"{mode}.cfg"
+    harness._write_config({"mode": mode, **harness._settings(settings, None, None), **keys,
+                           "output": out}, cfg)
     proc = subprocess.run(harness.command(cfg), capture_output=True, text=True,
                           preexec_fn=_pinned())
     if proc.returncode != 0:
-        raise BuildError(f"timing run failed: {proc.stderr.strip()}")
-    return np.loadtxt(out, ndmin=1) / 1e3
+        raise BuildError(f"{what} failed: {proc.stderr.strip()}")
+    return np.loadtxt(out, ndmin=1)
+
+
+def wall_times_us(harness: Harness, settings: RunSettings, work: Path, repeat: int) -> np.ndarray:
+    """Wall time of every update (us) over `repeat` closed loops, pinned to one core."""
+    return _pinned_run(harness, settings, work, "timing", "timing run", repeat=repeat) / 1e3
 
 
 def residual_time_us(harness: Harness, settings: RunSettings, work: Path,
                      calls: int = 20000) -> float:
     """Median wall time (us) of one residual evaluation F(U, x, t) of this build, over the
     points of a closed loop: the baseline of the wall figures measured in the same run."""
-    work.mkdir(parents=True, exist_ok=True)
-    out = work / "residual_times.txt"
-    cfg = work / "residual.cfg"
-    harness._write_config({"mode": "residual_timing", **harness._settings(settings, None, None),
-                           "calls": calls, "output": out}, cfg)
-    proc = subprocess.run(harness.command(cfg), capture_output=True, text=True,
-                          preexec_fn=_pinned())
-    if proc.returncode != 0:
-        raise BuildError(f"residual timing failed: {proc.stderr.strip()}")
-    return float(np.median(np.loadtxt(out, ndmin=1))) / 1e3
+    ns = _pinned_run(harness, settings, work, "residual_timing", "residual timing",
+                     calls=calls)
+    return float(np.median(ns)) / 1e3
 
 
 def fit_exponent(n: list[float], y: list[float]) -> float:

@@ -30,6 +30,13 @@ class Generated:
     def solver(self):
         return solvers.get(self.solver_name)
 
+    @property
+    def settings(self) -> dict:
+        """What identifies this build in a report: solver, preset and, for the distributed
+        solvers, the controller."""
+        extra = {"controller": self.options.controller} if self.solver_name == "dmpc" else {}
+        return {"solver": self.solver_name, "preset": self.preset, **extra}
+
     def controller(self, scenario: Scenario | None = None):
         """The Python reference of this solver (compiled reference: this folder's scenario)."""
         return self.solver.controller(self.problem, self.options, self.ocp,

@@ -211,13 +211,16 @@ def _load(args):
 
 
 def _solver(args, problem) -> tuple[str, dict]:
-    """(solver, option overrides): the distributed solvers for problems with an allocation."""
-    if args.controller is None and problem.allocation is None:
-        return "cgmres", {}
-    if problem.allocation is None:
+    """(solver, option overrides): the problem's default solver, and --controller for the
+    distributed ones."""
+    from .solvers import default_for
+    solver = default_for(problem)
+    if args.controller is None:
+        return solver, {}
+    if solver != "dmpc":
         raise UsageError(f"--controller {args.controller}: problem {problem.name!r} declares no "
-                         "input allocation and subsystems (see docs/dmpc.md)")
-    return "dmpc", {"controller": args.controller or "dmpc"}
+                         "input allocation and subsystems (see docs/dmpc_algorithm.md)")
+    return solver, {"controller": args.controller}
 
 
 def _root(args) -> Path:
@@ -337,8 +340,7 @@ def cmd_simulate(args) -> int:
                   f"{problem.name}: {settings.scenario}, N = {problem.N}, {args.backend}")
     if args.json:
         print(json.dumps({"backend": args.backend, "scenario": settings.scenario,
-                          "horizon": problem.N, "preset": generated.preset,
-                          "solver": solver, **overrides, **summary},
+                          "horizon": problem.N, **generated.settings, **summary},
                          indent=2))
     else:
         _print_metrics(summary, f"{args.backend} closed loop, scenario {settings.scenario}, "

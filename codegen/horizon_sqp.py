@@ -36,30 +36,30 @@ class HorizonSolver:
         self.inst, self.N, self.s = instance, N, settings
         self.n, self.m = instance.n, instance.m
         self._stage = instance.stage.map(N)
-        self._value = instance.stage_value.map(N)
         self.log = None  # a list: every solve appends its data and result (for the oracle)
 
     # ---- prediction and cost ---------------------------------------------------------------
     def cost(self, z0, V, Theta, params, weights) -> float:
         """Exact cost of V (N x m) from z0; Theta: (N + 1) x q stage data."""
-        Z = self._rollout(z0, V, Theta, params, weights)
-        _, ell = self._value(Z[:-1].T, V.T, Theta[:-1].T, params, weights)
-        lN = self.inst.terminal_value(Z[-1], Theta[-1], params, weights)
-        return float(np.sum(np.array(ell))) + float(lN)
+        Z, J = self._rollout(z0, V, Theta, params, weights)
+        return J + float(self.inst.terminal_value(Z[-1], Theta[-1], params, weights))
 
-    def _rollout(self, z0, V, Theta, params, weights) -> np.ndarray:
+    def _rollout(self, z0, V, Theta, params, weights) -> tuple[np.ndarray, float]:
+        """The predicted states and the sum of the stage costs."""
         Z = np.zeros((self.N + 1, self.n))
         Z[0] = z0
+        J = 0.0
         for k in range(self.N):
-            nxt, _ = self.inst.stage_value(Z[k], V[k], Theta[k], params, weights)
+            nxt, ell = self.inst.stage_value(Z[k], V[k], Theta[k], params, weights)
             Z[k + 1] = np.array(nxt).ravel()
-        return Z
+            J += float(ell)
+        return Z, J
 
     # ---- one SQP iteration -----------------------------------------------------------------
     def _quadratic_model(self, z0, V, Theta, params, weights):
         """H, g of the condensed Gauss-Newton model in dV (vector of N*m), and the cost."""
         N, n, m = self.N, self.n, self.m
-        Z = self._rollout(z0, V, Theta, params, weights)
+        Z, _ = self._rollout(z0, V, Theta, params, weights)
         out = self._stage(Z[:-1].T, V.T, Theta[:-1].T, params, weights)
         _, A, Bm, ell, lz, lv, lzz, lzv, lvv = (np.array(o) for o in out)
         A = A.reshape(n, N, n).transpose(1, 0, 2)
@@ -100,8 +100,7 @@ class HorizonSolver:
         lo_in, hi_in = lo + s.margin * width, hi - s.margin * width
         V = np.minimum(np.maximum(V, lo_in), hi_in)
         step_norm = 0.0
-        J = self.cost(z0, V, Theta, params, weights)
-        for _ in range(iterations):
+        for _ in range(iterations):  # iterations >= 1 (validated): J is set
             H, g, J = self._quadratic_model(z0, V, Theta, params, weights)
             d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s)
             slope = float(g @ d)

@@ -120,8 +120,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         extra = quality(generated, settings, c, oracle, progress)
         runs["IPOPT"] = extra.pop("_oracle_run")
     return {
-        "problem": pr.name, "solver": generated.solver_name, "preset": generated.preset,
-        **(options or {}),
+        "problem": pr.name, **generated.settings,
         "scenario": settings.scenario, "horizon": pr.N, "duration": settings.duration,
         "x0": [float(v) for v in settings.x0], "reference_mode": pr.reference_mode,
         "max_rel_step_dev": step_dev, "max_rel_step_rate_dev": step_rate_dev,
@@ -153,7 +152,7 @@ def float_against_double(problem: Problem, scenario=None, preset=None, duration=
         failures.append("the float build loses track where the double build tracks")
     pr = gens["double"].problem
     return {"problem": pr.name, "scenario": settings.scenario, "horizon": pr.N,
-            "preset": gens["double"].preset, **(options or {}),
+            **gens["double"].settings,
             "fd_step_float": getattr(gens["float"].options, "fd_step", None),
             "double": summaries["double"], "float": summaries["float"],
             "max_abs_state_dev": {n: float(v) for n, v in zip(pr.state_names, dev)},

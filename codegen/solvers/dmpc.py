@@ -133,7 +133,8 @@ class DistributedController:
         self.u_hi = np.array([i.upper for i in problem.input_specs])
         self._assumed = dec.assumed_step
         self._aux = dec.auxiliary
-        self._tau_d = dec.force_reference if problem.auxiliary is not None else None
+        self._tau_d = dec.force_reference.map(self.N + 1) if problem.auxiliary is not None \
+            else None  # all stages in one call
         self.params = problem.default_parameters()
         self.weights = problem.default_weights()
         self.initialized = False
@@ -252,7 +253,7 @@ class DistributedController:
         That = np.vstack([self.T[1:], self.T[-1:]]) if shift else self.T.copy()
         sequential = self.kind == "mdmpc"
         if sequential:
-            tau_d = np.array(self._tau_d.map(N + 1)(P.T, Pdot.T, self.params)).T
+            tau_d = np.array(self._tau_d(P.T, Pdot.T, self.params)).T
             h, c = (np.array(a).ravel() for a in self._aux(x, P[0], Pdot[0], self.params))
             self.contraction_data = (h, c)
             decided = 0.0  # sum_{i<j} c_i (tau_i - h_i)

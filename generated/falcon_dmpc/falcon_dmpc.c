@@ -411,21 +411,19 @@ static int sqp_solve(const view *v, real *V, int iterations)
     const int nv = v->nv;
     real J = R(0.0), step = R(0.0);
     int i, it, bt;
-    for (i = 0; i < nv; ++i) {
+    for (i = 0; i < nv; ++i) {  /* the decisions stay a margin inside: inset the bounds once */
         const real width = v->hi[i] - v->lo[i];
-        const real lo = v->lo[i] + R(1e-06) * width;
-        const real hi = v->hi[i] - R(1e-06) * width;
-        V[i] = clamp(V[i], lo, hi);
+        v->lo[i] = v->lo[i] + R(1e-06) * width;
+        v->hi[i] = v->hi[i] - R(1e-06) * width;
+        V[i] = clamp(V[i], v->lo[i], v->hi[i]);
     }
-    J = rollout(v, V, 1);
-    for (it = 0; it < iterations; ++it) {
+    for (it = 0; it < iterations; ++it) {  /* iterations >= 1 (validated): J is set */
         real slope = R(0.0), alpha = R(1.0);
         int accepted = 0;
         J = quadratic_model(v, V);
         for (i = 0; i < nv; ++i) {  /* bounds of the step (trial and AS are free here) */
-            const real width = v->hi[i] - v->lo[i];
-            v->trial[i] = (v->lo[i] + R(1e-06) * width) - V[i];
-            v->AS[i] = (v->hi[i] - R(1e-06) * width) - V[i];
+            v->trial[i] = v->lo[i] - V[i];
+            v->AS[i] = v->hi[i] - V[i];
         }
         box_qp(v, v->trial, v->AS);
         for (i = 0; i < nv; ++i) {
@@ -459,11 +457,8 @@ static int sqp_solve(const view *v, real *V, int iterations)
         step = R(0.0);
         if (accepted) {
             for (i = 0; i < nv; ++i) {
-                const real width = v->hi[i] - v->lo[i];
-                const real lo = v->lo[i] + R(1e-06) * width;
-                const real hi = v->hi[i] - R(1e-06) * width;
                 step += (alpha * v->d[i]) * (alpha * v->d[i]);
-                V[i] = clamp(V[i] + alpha * v->d[i], lo, hi);
+                V[i] = clamp(V[i] + alpha * v->d[i], v->lo[i], v->hi[i]);
             }
             step = SQRT(step);
         }
@@ -474,6 +469,7 @@ static int sqp_solve(const view *v, real *V, int iterations)
 }
 
 /* ---- references and the controller -------------------------------------------------------- */
+/* The angle equal to raw modulo 2 pi nearest to previous. */
 static real unwrap(real raw, real previous)
 {
     real d = raw - previous;
@@ -628,58 +624,44 @@ int falcon_dmpc_prepare_subproblems(falcon_dmpc_workspace *ws, real t, const rea
     return FALCON_DMPC_OK;
 }
 
+/* Subsystem j's solve in its view v (the public functions below only pick the view):
+ * z_0 = its states of x, its stage data, its force bounds, warm start and result ws->V[j]. */
+static int subsystem_solve(falcon_dmpc_workspace *ws, int j, view *v, const int *states,
+                           const real *x, real lo0, real hi0)
+{
+    int i, k;
+    v->params = ws->params;
+    v->weights = ws->weights;
+    for (i = 0; i < v->n; ++i) {
+        v->Z[i] = x[states[i]];
+    }
+    subsystem_data(ws, j, v->Theta);
+    for (k = 0; k < N; ++k) {
+        v->lo[k] = k == 0 ? lo0 : -TAU_MAX;
+        v->hi[k] = k == 0 ? hi0 : TAU_MAX;
+    }
+    return sqp_solve(v, ws->V[j], 2);
+}
+
 int falcon_dmpc_surge_solve(falcon_dmpc_workspace *ws, const real x[NX], real lo0, real hi0)
 {
     falcon_dmpc_surge_workspace *sw = &ws->scratch.sub.surge;
     view v = VIEW(sw, surge, 4, 1, NREF + NX + NF + 1);
-    int i, k;
-    v.params = ws->params;
-    v.weights = ws->weights;
-    for (i = 0; i < 4; ++i) {
-        v.Z[i] = x[sub_states_0[i]];
-    }
-    subsystem_data(ws, 0, v.Theta);
-    for (k = 0; k < N; ++k) {
-        v.lo[k] = k == 0 ? lo0 : -TAU_MAX;
-        v.hi[k] = k == 0 ? hi0 : TAU_MAX;
-    }
-    return sqp_solve(&v, ws->V[0], 2);
+    return subsystem_solve(ws, 0, &v, sub_states_0, x, lo0, hi0);
 }
 
 int falcon_dmpc_sway_solve(falcon_dmpc_workspace *ws, const real x[NX], real lo0, real hi0)
 {
     falcon_dmpc_sway_workspace *sw = &ws->scratch.sub.sway;
     view v = VIEW(sw, sway, 4, 1, NREF + NX + NF + 1);
-    int i, k;
-    v.params = ws->params;
-    v.weights = ws->weights;
-    for (i = 0; i < 4; ++i) {
-        v.Z[i] = x[sub_states_1[i]];
-    }
-    subsystem_data(ws, 1, v.Theta);
-    for (k = 0; k < N; ++k) {
-        v.lo[k] = k == 0 ? lo0 : -TAU_MAX;
-        v.hi[k] = k == 0 ? hi0 : TAU_MAX;
-    }
-    return sqp_solve(&v, ws->V[1], 2);
+    return subsystem_solve(ws, 1, &v, sub_states_1, x, lo0, hi0);
 }
 
 int falcon_dmpc_yaw_solve(falcon_dmpc_workspace *ws, const real x[NX], real lo0, real hi0)
 {
     falcon_dmpc_yaw_workspace *sw = &ws->scratch.sub.yaw;
     view v = VIEW(sw, yaw, 4, 1, NREF + NX + NF + 1);
-    int i, k;
-    v.params = ws->params;
-    v.weights = ws->weights;
-    for (i = 0; i < 4; ++i) {
-        v.Z[i] = x[sub_states_2[i]];
-    }
-    subsystem_data(ws, 2, v.Theta);
-    for (k = 0; k < N; ++k) {
-        v.lo[k] = k == 0 ? lo0 : -TAU_MAX;
-        v.hi[k] = k == 0 ? hi0 : TAU_MAX;
-    }
-    return sqp_solve(&v, ws->V[2], 2);
+    return subsystem_solve(ws, 2, &v, sub_states_2, x, lo0, hi0);
 }
 
 int falcon_dmpc_finish_subproblems(falcon_dmpc_workspace *ws, real u[NU])
