@@ -43,6 +43,9 @@ FLAGS = (
          "force was set to the bound closest to it", common=False),
     Flag("LAW_SATURATED", 1024, "law_saturated", "auxiliary law saturated",
          "BSC: the auxiliary law exceeded the force bound and was saturated", common=False),
+    Flag("SOFT_ACTIVE", 2048, "soft_active", "a soft constraint is violated",
+         "a soft constraint is violated somewhere on the predicted horizon (its penalty is "
+         "active)", common=False),
 )
 
 OK = 0
@@ -58,6 +61,7 @@ RECOVERED = _BY_MACRO["RECOVERED"]
 FALLBACK = _BY_MACRO["FALLBACK"]
 CONTRACTION_RELAXED = _BY_MACRO["CONTRACTION_RELAXED"]
 LAW_SATURATED = _BY_MACRO["LAW_SATURATED"]
+SOFT_ACTIVE = _BY_MACRO["SOFT_ACTIVE"]
 
 STATUS_NAMES = {f.bit: f.name for f in FLAGS}
 

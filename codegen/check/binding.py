@@ -46,6 +46,7 @@ _SIGNATURES = {
     "set_reference": ("status", ["ws", ("in", "REF"), ("in", "REF")]),
     "stage_times": (None, ["cws", "real", ("out", "TIMES")]),
     "residual_norm": ("real", ["cws"]),
+    "constraint_violation": ("real", ["cws"]),
     "get_solution": (None, ["cws", ("out", "NUN"), ("out", "NUN")]),
     "set_solution": ("status", ["ws", ("in", "NUN"), ("in", "NUN")]),
     "get_multipliers": (None, ["cws", ("out", "NUN")]),
@@ -296,6 +297,11 @@ class Controller:
     @property
     def residual_norm(self) -> float:
         return float(self._call("residual_norm")[0])
+
+    @property
+    def constraint_violation(self) -> float:
+        """The worst hard-constraint violation over the last update's prediction."""
+        return float(self._call("constraint_violation")[0])
 
     def get_solution(self):
         U, Udot = self._call("get_solution")[1]

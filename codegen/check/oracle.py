@@ -4,7 +4,10 @@ IPOPT (shipped with CasADi) at every sample, and the quality report of a solver 
 Same prediction discretization and costs as the generated solver (symbolic.OcpFunctions).
 Input bounds either as the solver's barrier (bounds="barrier": -gamma [log(u - lo) +
 log(hi - u)] in the stage cost, gamma at the solver's final value, so the optimum is the one
-the solver tracks) or as hard bounds (bounds="hard": the problem without the barrier)."""
+the solver tracks) or as hard bounds (bounds="hard": the problem without the barrier). The
+general constraints likewise: in barrier mode the hard ones as the solver's relaxed barrier
+(derive/constraints.py), in hard mode as IPOPT constraints; soft ones in both as the
+solver's penalty (the same OCP)."""
 
 from __future__ import annotations
 
@@ -67,11 +70,18 @@ class OracleNLP:
                 if math.isfinite(hi[j]):
                     barrier -= gamma * ca.log(hi[j] - U[j])
         params = ca.vertcat(x0, P, dtau, th, w)
+        exact = bounds == "hard" and any(c.soft is None for c in problem.general_constraints)
+        if exact:  # the hard constraints as constraints, not as the solver's barrier
+            ocp = OcpFunctions(problem, hard_terms=False)
         if formulation == "single":
             J = ocp.cost(U, x0, P, dtau, th, w) + dtau * barrier
             nlp = {"x": U, "p": params, "f": J}
             self._lbx, self._ubx = lo, hi
             self._lbg = self._ubg = np.zeros(0)
+            if exact:
+                G, self._lbg, self._ubg = hard_constraints(
+                    problem, ocp._forward(U, x0, P, dtau, th), ocp._blocks(U, P), th)
+                nlp["g"] = G
         else:
             X = ca.SX.sym("X", nx * N)
             phi = ocp.increment
@@ -79,18 +89,21 @@ class OracleNLP:
             us = [U[nu * i:nu * (i + 1)] for i in range(N)]
             ps = [P[nref * i:nref * (i + 1)] for i in range(N + 1)]
             g, J = [], 0
-            ell = ca.Function("l", [problem.x_sym, problem.u_sym, problem.ref_sym,
-                                    problem.param_sym, problem.weight_sym], [problem.stage_cost])
             term = ca.Function("g", [problem.x_sym, problem.ref_sym, problem.param_sym,
-                                     problem.weight_sym], [problem.terminal_cost])
+                                     problem.weight_sym], [ocp.terminal_cost])
             for i in range(N):
                 g.append(xs[i + 1] - (xs[i] + dtau * phi(xs[i], us[i], ps[i], dtau, th)))
-                J += dtau * ell(xs[i], us[i], ps[i], th, w)
+                J += dtau * ocp._stage(i)[1](xs[i], us[i], ps[i], th, w)
             J += term(xs[N], ps[N], th, w) + dtau * barrier
+            self._lbg = self._ubg = np.zeros(nx * N)
+            if exact:
+                G, lbg, ubg = hard_constraints(problem, xs, (us, ps), th)
+                g.append(G)
+                self._lbg = np.concatenate([self._lbg, lbg])
+                self._ubg = np.concatenate([self._ubg, ubg])
             nlp = {"x": ca.vertcat(U, X), "p": params, "f": J, "g": ca.vertcat(*g)}
             self._lbx = np.concatenate([lo, np.full(nx * N, -np.inf)])
             self._ubx = np.concatenate([hi, np.full(nx * N, np.inf)])
-            self._lbg = self._ubg = np.zeros(nx * N)
             self._predict = ocp.predicted_states
         self.formulation = formulation
         self.solver = ca.nlpsol(f"{problem.name}_{plugin}_{formulation}", plugin, nlp,
@@ -133,6 +146,48 @@ class OracleNLP:
         U = np.array(sol["x"]).ravel()[:self.n]
         return Solution(U, float(sol["f"]), bool(stats["success"]),
                         int(stats.get("iter_count", -1)), seconds, str(stats["return_status"]))
+
+
+def hard_constraints(problem: Problem, xs, blocks, th):
+    """The hard general constraints over a horizon of predicted states xs (x_0..x_N) and
+    inputs, as (G, lower, upper) for IPOPT."""
+    us, ps = blocks
+    N = len(us)
+    G, lo, hi = [], [], []
+    for c in problem.general_constraints:
+        if c.soft is not None:
+            continue
+        g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
+                        [c.expr])
+        for i in {"path": range(N), "first": [0], "terminal": [N]}[c.stage]:
+            G.append(g(xs[i], us[min(i, N - 1)], ps[i], th))
+            lo += list(c.lower)
+            hi += list(c.upper)
+    return ca.vertcat(*G), np.array(lo, dtype=float), np.array(hi, dtype=float)
+
+
+def sample_violations(problem: Problem, run, soft: bool = False) -> np.ndarray:
+    """The largest violation of a hard general constraint at each sample of a closed loop:
+    path and first-stage constraints at the sample's state and applied input (0 where every
+    one holds). Terminal constraints hold on the predictions: the solvers report those.
+    soft: the soft constraints instead of the hard ones."""
+    from ..derive.constraints import violation
+    hard = [c for c in problem.general_constraints
+            if (c.soft is not None) == soft and c.stage != "terminal"]
+    if not hard:
+        return np.zeros(len(run.t))
+    v = ca.SX(0)
+    for c in hard:
+        v = ca.fmax(v, violation(c, c.expr))
+    f = ca.Function("v", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
+                    [v]).map(len(run.t))
+    params = np.tile(problem.default_parameters()[:, None], len(run.t))
+    return np.array(f(run.x.T, run.u.T, run.ref.T, params)).ravel()
+
+
+def constraint_violation(problem: Problem, run) -> float:
+    """The largest of sample_violations (0 when every hard constraint holds)."""
+    return float(np.max(sample_violations(problem, run)))
 
 
 def shift(U: np.ndarray, nu: int) -> np.ndarray:
@@ -271,5 +326,6 @@ def quality(generated, settings, run, bounds: str = "barrier", progress=None) ->
                                   "max_s": float(seconds.max())},
         "suboptimality": sub,
         "max_bound_violation": bound_violation(pr, run),
+        "oracle_max_constraint_violation": constraint_violation(pr, oracle_run),
         "_oracle_run": oracle_run,
     }

@@ -59,7 +59,22 @@ def run_summary(problem: Problem, traj: Trajectory) -> dict:
         "final_residual": float(traj.residual[-1]),
         "status_counts": status_counts(traj.status),
         "steps": int(traj.t.size - 1),
+        **constraint_summary(problem, traj),
     }
+
+
+def constraint_summary(problem: Problem, traj: Trajectory) -> dict:
+    """max_constraint_violation (hard path and first-stage constraints over the closed loop,
+    0 when satisfied), the same of the soft ones, and the samples at which every one holds;
+    nothing without them."""
+    if not problem.general_constraints:
+        return {}
+    from .oracle import sample_violations
+    v = sample_violations(problem, traj)
+    soft = sample_violations(problem, traj, soft=True)
+    return {"max_constraint_violation": float(np.max(v)),
+            "max_soft_violation": float(np.max(soft)),
+            "violation_free_samples": int(np.sum((v == 0.0) & (soft == 0.0)))}
 
 
 def generated_for(problem: Problem, scenario: str | None, preset: str | None,

@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import ProblemError
 from ..problem import Problem
 from ..problem.validation import scenario_reference_exprs
+from . import constraints
 
 
 @dataclass
@@ -97,7 +98,16 @@ class Decomposition:
     def state_cost(self) -> ca.SX:
         """l_x(x, p): the stage cost with the inputs at zero (it is separable, validated)."""
         pr = self.problem
-        return ca.substitute(pr.stage_cost, pr.u_sym, ca.DM.zeros(pr.nu, 1))
+        return ca.substitute(self.stage_cost, pr.u_sym, ca.DM.zeros(pr.nu, 1))
+
+    @cached_property
+    def stage_cost(self) -> ca.SX:
+        """The stage cost with the terms of the (state-only) path constraints."""
+        return self.problem.stage_cost + constraints.stage_term(self.problem, "path")
+
+    @cached_property
+    def terminal_cost(self) -> ca.SX:
+        return self.problem.terminal_cost + constraints.stage_term(self.problem, "terminal")
 
     # ---- instances -------------------------------------------------------------------------
     def _functions(self, name, z, v, theta, z_next, ell, ell_N, z_N, theta_N):
@@ -131,8 +141,8 @@ class Decomposition:
         x, u, P = pr.x_sym, pr.u_sym, pr.ref_sym
         x_next = x + self.step * self.f_nominal
         xN, PN = ca.SX.sym("xN", pr.nx), ca.SX.sym("PN", pr.nref)
-        ell_N = ca.substitute(ca.substitute(pr.terminal_cost, x, xN), P, PN)
-        fns = self._functions("central", x, u, P, x_next, pr.stage_cost, ell_N, xN, PN)
+        ell_N = ca.substitute(ca.substitute(self.terminal_cost, x, xN), P, PN)
+        fns = self._functions("central", x, u, P, x_next, self.stage_cost, ell_N, xN, PN)
         return Instance("central", pr.nx, pr.nu, pr.nref, list(range(pr.nx)),
                         [i.lower for i in pr.input_specs], [i.upper for i in pr.input_specs],
                         *fns)
@@ -177,7 +187,7 @@ class Decomposition:
                                 ca.vertcat(x_full, p)) + r * (v - tau_ref) ** 2
             zN, thN = ca.SX.sym("zN", len(idx)), ca.SX.sym("thetaN", self.theta_size)
             pN, xhN, _, _ = self._split_theta(thN)
-            ell_N = ca.substitute(pr.terminal_cost, ca.vertcat(pr.x_sym, pr.ref_sym),
+            ell_N = ca.substitute(self.terminal_cost, ca.vertcat(pr.x_sym, pr.ref_sym),
                                   ca.vertcat(merged(zN, xhN), pN))
             fns = self._functions(sub.name, z, v, theta, z_next, ell, ell_N, zN, thN)
             out.append(Instance(sub.name, len(idx), 1, self.theta_size, idx, [-bound], [bound],

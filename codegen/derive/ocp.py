@@ -11,7 +11,9 @@ H_i = l(x_i, u_i, p_i) + lambda_{i+1}^T Phi(x_i, u_i, p_i, dtau), so that
 with J = sum_i dtau * l_i + g(x_N). The residual function F0 is one whole-horizon SX function
 with common subexpressions merged (sin/cos of a stage are shared between the forward sweep and
 the adjoint). Input-bound barriers are not part of F0: each solver treats bounds its own way
-(barrier, primal-dual, hard bounds in the oracle).
+(barrier, primal-dual, hard bounds in the oracle). The general constraints are: their cost
+terms (derive/constraints.py) are part of the stage costs here, those of "first" constraints
+of stage 0 only; hard_terms=False leaves the hard ones out (the oracle's exact mode).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import casadi as ca
 
 from ..problem import Problem, Scenario
 from ..problem.validation import scenario_reference_exprs
+from . import constraints
 
 
 @dataclass
@@ -30,10 +33,29 @@ class OcpFunctions:
     """CasADi functions of one problem at one horizon length."""
 
     problem: Problem
+    hard_terms: bool = True  # the hard constraints' barriers in the costs
 
     @property
     def N(self) -> int:
         return self.problem.N
+
+    # ---- costs with the constraints' terms --------------------------------------------------
+    @cached_property
+    def stage_cost(self) -> ca.SX:
+        return self.problem.stage_cost + constraints.stage_term(self.problem, "path",
+                                                                self.hard_terms)
+
+    @cached_property
+    def first_stage_cost(self) -> ca.SX | None:
+        """The cost of stage 0 where first-stage constraints add to it, else None."""
+        if not constraints.of_stage(self.problem, "first"):
+            return None
+        return self.stage_cost + constraints.stage_term(self.problem, "first", self.hard_terms)
+
+    @cached_property
+    def terminal_cost(self) -> ca.SX:
+        return self.problem.terminal_cost + constraints.stage_term(self.problem, "terminal",
+                                                                   self.hard_terms)
 
     # ---- model ------------------------------------------------------------------------------
     @cached_property
@@ -79,14 +101,38 @@ class OcpFunctions:
         dtau = ca.SX.sym("dtau")
         lam = ca.SX.sym("lam", pr.nx)
         phi = self.increment(x, u, p, dtau, th)
-        H = pr.stage_cost + ca.dot(lam, phi)
         fwd = ca.Function("fwd", [x, u, p, dtau, th], [x + dtau * phi])
-        adj = ca.Function("adj", [x, u, lam, p, dtau, th, w],
-                          [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
-        gx = ca.Function("gx", [x, p, th, w], [ca.gradient(pr.terminal_cost, x)])
-        ell = ca.Function("l", [x, u, p, th, w], [pr.stage_cost])
-        g = ca.Function("g", [x, p, th, w], [pr.terminal_cost])
+
+        def adjoint(ell_expr, name):
+            H = ell_expr + ca.dot(lam, phi)
+            return ca.Function(name, [x, u, lam, p, dtau, th, w],
+                               [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
+
+        adj = adjoint(self.stage_cost, "adj")
+        gx = ca.Function("gx", [x, p, th, w], [ca.gradient(self.terminal_cost, x)])
+        ell = ca.Function("l", [x, u, p, th, w], [self.stage_cost])
+        g = ca.Function("g", [x, p, th, w], [self.terminal_cost])
         return fwd, adj, gx, ell, g
+
+    @cached_property
+    def _first_stage_functions(self):
+        """(adjoint, cost) of stage 0: those of every stage unless first-stage constraints
+        add to its cost."""
+        if self.first_stage_cost is None:
+            return self._stage_functions[1], self._stage_functions[3]
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        lam = ca.SX.sym("lam", pr.nx)
+        H = self.first_stage_cost + ca.dot(lam, self.increment(x, u, p, dtau, th))
+        adj = ca.Function("adj0", [x, u, lam, p, dtau, th, w],
+                          [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
+        return adj, ca.Function("l0", [x, u, p, th, w], [self.first_stage_cost])
+
+    def _stage(self, i: int):
+        """(adjoint, cost) of stage i."""
+        return self._first_stage_functions if i == 0 else \
+            (self._stage_functions[1], self._stage_functions[3])
 
     # ---- whole horizon ----------------------------------------------------------------------
     @cached_property
@@ -116,13 +162,13 @@ class OcpFunctions:
     def residual(self) -> ca.Function:
         """F0(U, x0, P, dtau, params, weights): stacked H_u^T of every stage, no barrier."""
         U, x0, P, dtau, th, w = self._horizon_symbols
-        _, adj, gx, _, _ = self._stage_functions
+        _, _, gx, _, _ = self._stage_functions
         us, ps = self._blocks(U, P)
         xs = self._forward(U, x0, P, dtau, th)
         lam = gx(xs[self.N], ps[self.N], th, w)
         F = [None] * self.N
         for i in reversed(range(self.N)):
-            lam, F[i] = adj(xs[i], us[i], lam, ps[i], dtau, th, w)
+            lam, F[i] = self._stage(i)[0](xs[i], us[i], lam, ps[i], dtau, th, w)
         return ca.Function(f"{self.problem.name}_residual", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.vertcat(*F))],
                            ["U", "x0", "P", "dtau", "params", "weights"],
@@ -132,14 +178,39 @@ class OcpFunctions:
     def cost(self) -> ca.Function:
         """J(U, x0, P, dtau, params, weights) = sum dtau * l_i + g(x_N), no barrier."""
         U, x0, P, dtau, th, w = self._horizon_symbols
-        _, _, _, ell, g = self._stage_functions
+        _, _, _, _, g = self._stage_functions
         us, ps = self._blocks(U, P)
         xs = self._forward(U, x0, P, dtau, th)
         J = g(xs[self.N], ps[self.N], th, w)
         for i in range(self.N):
-            J += dtau * ell(xs[i], us[i], ps[i], th, w)
+            J += dtau * self._stage(i)[1](xs[i], us[i], ps[i], th, w)
         return ca.Function(f"{self.problem.name}_cost", [U, x0, P, dtau, th, w], [ca.densify(J)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["J"], {"cse": True})
+
+    @cached_property
+    def violation(self) -> ca.Function | None:
+        """(U, x0, P, dtau, params, weights) -> (hard, soft): the largest violation of the hard
+        and of the soft general constraints over the predicted horizon (path constraints at
+        stages 0..N-1, first at stage 0, terminal at x_N), each in its own units; None when
+        the problem has no general constraint."""
+        pr = self.problem
+        if not pr.general_constraints:
+            return None
+        U, x0, P, dtau, th, w = self._horizon_symbols
+        us, ps = self._blocks(U, P)
+        xs = self._forward(U, x0, P, dtau, th)
+        worst = {True: ca.SX(0), False: ca.SX(0)}
+        for c in pr.general_constraints:
+            g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
+            stages = {"path": range(self.N), "first": [0], "terminal": [self.N]}[c.stage]
+            for i in stages:
+                u = us[min(i, self.N - 1)]  # a terminal constraint does not use it
+                v = constraints.violation(c, g(xs[i], u, ps[i], th))
+                worst[c.soft is None] = ca.fmax(worst[c.soft is None], v)
+        return ca.Function(f"{pr.name}_violation", [U, x0, P, dtau, th, w],
+                           [worst[True], worst[False]],
+                           ["U", "x0", "P", "dtau", "params", "weights"], ["hard", "soft"],
+                           {"cse": True})
 
     @cached_property
     def predicted_states(self) -> ca.Function:
@@ -216,13 +287,13 @@ class OcpFunctions:
         gauss_newton update linearizes about)."""
         pr = self.problem
         U, x0, P, dtau, th, w = self._horizon_symbols
-        _, adj, gx, ell, g = self._stage_functions
+        _, _, gx, _, g = self._stage_functions
         us, ps = self._blocks(U, P)
         xs = self._forward(U, x0, P, dtau, th)
         d, _, A, B = self._linear_stage
         J = g(xs[self.N], ps[self.N], th, w)
         for i in range(self.N):
-            J += dtau * ell(xs[i], us[i], ps[i], th, w)
+            J += dtau * self._stage(i)[1](xs[i], us[i], ps[i], th, w)
         jac = ca.Function("stage_jacobians", [pr.x_sym, pr.u_sym, pr.ref_sym, d, pr.param_sym],
                           [nonzeros(A), nonzeros(B)])
         Anz, Bnz = [], []
@@ -234,7 +305,7 @@ class OcpFunctions:
         lams[self.N] = gx(xs[self.N], ps[self.N], th, w)
         F = [None] * self.N
         for i in reversed(range(self.N)):
-            lams[i], F[i] = adj(xs[i], us[i], lams[i + 1], ps[i], dtau, th, w)
+            lams[i], F[i] = self._stage(i)[0](xs[i], us[i], lams[i + 1], ps[i], dtau, th, w)
         return ca.Function(f"{pr.name}_residual_lin", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.vertcat(*F)), ca.densify(J),
                             ca.densify(ca.vertcat(*xs)), ca.densify(ca.vertcat(*lams[1:])),
@@ -264,6 +335,10 @@ class OcpFunctions:
         by row); A, B by their nonzeros."""
         return self._riccati_functions(hessian)[1]
 
+    def riccati_backward_first(self, hessian: str = "gauss_newton") -> ca.Function | None:
+        """riccati_backward of stage 0 where first-stage constraints add to its cost."""
+        return self._riccati_functions(hessian)[2]
+
     def _riccati_functions(self, hessian: str):
         cache = self.__dict__.setdefault("_riccati_cache", {})
         if hessian not in cache:
@@ -285,34 +360,49 @@ class OcpFunctions:
         pv = ca.SX.sym("p", nx)
         Sigma, r = ca.SX.sym("Sigma", nu), ca.SX.sym("r", nu)
         Pm = unpack_upper(Pp, nx)
-        if hessian == "exact":
-            H = pr.stage_cost + ca.dot(lam, self.increment(x, u, p, dtau, th))
-            hess = gershgorin_psd(ca.hessian(H, ca.vertcat(x, u))[0])
-            G = gershgorin_psd(ca.hessian(pr.terminal_cost, x)[0])
-        else:
-            hess = ca.hessian(pr.stage_cost, ca.vertcat(x, u))[0]
-            G = ca.hessian(pr.terminal_cost, x)[0]
-        Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
-        BP = ca.mtimes(B.T, Pm)
-        Ruu = R + ca.diag(Sigma) + ca.mtimes(BP, B)
-        Rux = S.T + ca.mtimes(BP, A)
-        rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
-        sol = ldl_solve(Ruu, rhs)
-        K, k = -sol[:, :nx], -sol[:, nx]
-        p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k)
-        P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K)
-        name = pr.name
-        terminal = ca.Function(f"{name}_terminal_hessian",
-                               [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
-                               ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
-        backward = ca.Function(f"{name}_riccati_backward",
+        z = ca.vertcat(x, u)
+
+        def convexified(cost, terms, v, model=0):
+            """exact: the Gershgorin-shifted Hessian of the Lagrangian; gauss_newton: the
+            cost's own Hessian plus the constraint terms' (shifted: a barrier of a
+            nonlinear constraint is not convex)."""
+            if hessian == "exact":
+                return gershgorin_psd(ca.hessian(cost + terms + model, v)[0])
+            out = ca.hessian(cost, v)[0]
+            return out if terms.is_zero() else out + gershgorin_psd(ca.hessian(terms, v)[0])
+
+        model = ca.dot(lam, self.increment(x, u, p, dtau, th))
+        path = constraints.stage_term(pr, "path", self.hard_terms)
+        first = constraints.stage_term(pr, "first", self.hard_terms)
+        end = constraints.stage_term(pr, "terminal", self.hard_terms)
+
+        def backward(terms, name):
+            hess = convexified(pr.stage_cost, terms, z, model)
+            Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
+            BP = ca.mtimes(B.T, Pm)
+            Ruu = R + ca.diag(Sigma) + ca.mtimes(BP, B)
+            Rux = S.T + ca.mtimes(BP, A)
+            rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
+            sol = ldl_solve(Ruu, rhs)
+            K, k = -sol[:, :nx], -sol[:, nx]
+            p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k)
+            P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K)
+            return ca.Function(name,
                                [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r],
                                [ca.densify(pack_upper(P_new)), ca.densify(p_new),
                                 ca.densify(ca.reshape(K.T, nu * nx, 1)), ca.densify(k)],
                                ["x", "u", "p", "dtau", "params", "weights", "lam", "A", "B",
                                 "P_next", "p_next", "Sigma", "r"], ["P", "pv", "K", "k"],
                                {"cse": True})
-        return terminal, backward
+
+        name = pr.name
+        G = convexified(pr.terminal_cost, end, x)
+        terminal = ca.Function(f"{name}_terminal_hessian",
+                               [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
+                               ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
+        first_fn = None if self.first_stage_cost is None else \
+            backward(path + first, f"{name}_riccati_backward_first")
+        return terminal, backward(path, f"{name}_riccati_backward"), first_fn
 
     @cached_property
     def riccati_forward(self) -> ca.Function:

@@ -32,6 +32,8 @@ class Constraint:
     stage: str = "path"
     soft: float | None = None   # penalty weight of a soft constraint; None: hard
     input_index: int | None = None  # the box case: the bounds of this input
+    scale: float = 1.0          # the unit of the margin of a hard constraint's barrier
+    barrier: float = 1e-2       # the weight of a hard constraint's barrier
 
     @property
     def size(self) -> int:
@@ -43,7 +45,7 @@ class Constraint:
 
     @property
     def is_equality(self) -> bool:
-        return all(lo == hi for lo, hi in zip(self.lower, self.upper))
+        return any(lo == hi for lo, hi in zip(self.lower, self.upper))
 
     @property
     def kind(self) -> str:

@@ -329,12 +329,16 @@ class Problem:
         self._fallback = column(law, "fallback law")
 
     def constrain(self, expr, lower=-math.inf, upper=math.inf, *, name: str | None = None,
-                  stage: str = "path", soft: float | None = None) -> None:
+                  stage: str = "path", soft: float | None = None, scale: float = 1.0,
+                  barrier: float = 1e-2) -> None:
         """lower <= expr <= upper entrywise (an equality where lower == upper), on every
         stage ("path"), the first stage only ("first") or the end of the horizon
         ("terminal"; states, parameters and references only). Hard, or soft with a penalty
-        weight. The expression may use states, inputs, parameters and references; scalars
-        lower/upper apply to every entry. A hard box on one input is that input's bounds."""
+        weight (a violation v costs soft * v**2 in the stage cost's units). The expression
+        may use states, inputs, parameters and references; scalars lower/upper apply to
+        every entry. A hard box on one input is that input's bounds. A hard constraint is
+        kept by a relaxed log barrier of weight `barrier` on its margin in units of
+        `scale` (docs/constraints.md: the margin it keeps and the pull it holds)."""
         label = name if name is not None else f"constraint {len(self._constraints) + 1}"
         if not isinstance(label, str) or not label.strip() or "\n" in label:
             raise ProblemError(f"constraint name {label!r}: must be a one-line text")
@@ -360,6 +364,10 @@ class Problem:
             weight = number(soft, f"{where} soft weight")
             if weight <= 0:
                 raise ProblemError(f"{where}: soft weight {weight} must be positive")
+        scale = number(scale, f"{where} scale")
+        barrier = number(barrier, f"{where} barrier")
+        if scale <= 0 or barrier <= 0:
+            raise ProblemError(f"{where}: scale and barrier must be positive")
         box = self._input_of(g) if stage == "path" and weight is None else None
         if box is not None:
             if any(c.input_index == box for c in self._constraints):
@@ -368,7 +376,8 @@ class Problem:
             if lo[0] == hi[0]:
                 raise ProblemError(f"input {self.input_names[box]!r}: lower bound {lo[0]} must "
                                    f"be below upper bound {hi[0]}")
-        self._constraints.append(Constraint(label, g, tuple(lo), tuple(hi), stage, weight, box))
+        self._constraints.append(Constraint(label, g, tuple(lo), tuple(hi), stage, weight, box,
+                                            scale, barrier))
         if box is not None and len(self._inputs) > box and self._inputs[box][1] is not None:
             self._check_initial(box)
 

@@ -244,6 +244,40 @@ def _initial_point(pr: Problem, sc: Scenario, ref0) -> None:
                 "inputs' initial values, p(0), default parameters); check divisions, "
                 "logs, square roots and powers there, or change x0 or the input's initial "
                 "value")
+    for c in pr.general_constraints:
+        if c.soft is None and c.stage != "terminal":
+            _feasible_at_start(pr, c, x0, ref0, where)
+
+
+def _feasible_at_start(pr: Problem, c, x0, ref0, where: str) -> None:
+    """A hard constraint on the first stage that no input inside the bounds satisfies at the
+    scenario's start is refused: the solver would start outside it whatever it does."""
+    viol = ca.SX(0)
+    for k, (lo, hi) in enumerate(zip(c.lower, c.upper)):
+        if math.isfinite(hi):
+            viol += ca.fmax(0, c.expr[k] - hi) ** 2
+        if math.isfinite(lo):
+            viol += ca.fmax(0, lo - c.expr[k]) ** 2
+    args = [pr.x_sym, pr.param_sym, pr.ref_sym]
+    values = [x0, pr.default_parameters(), ref0]
+    if not ca.depends_on(c.expr, pr.u_sym):
+        worst = float(ca.Function("v", args, [viol])(*values))
+    else:
+        f = ca.substitute([viol], args, [ca.DM(v) for v in values])[0]
+        solver = ca.nlpsol("feasible", "ipopt", {"x": pr.u_sym, "f": f},
+                           {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                            "ipopt.tol": 1e-14})
+        lo = [i.lower for i in pr.input_specs]
+        hi = [i.upper for i in pr.input_specs]
+        start = [i.initial for i in pr.input_specs]
+        worst = float(solver(x0=start, lbx=lo, ubx=hi)["f"])
+    if math.sqrt(max(worst, 0.0)) > 1e-6 * max(1.0, *(abs(b) for b in (*c.lower, *c.upper)
+                                                       if math.isfinite(b))):
+        raise ProblemError(
+            f"constraint {c.name!r}: hard, and violated at the start of {where} by every "
+            f"input inside the bounds (by {math.sqrt(worst):.3g} at best); the solver would "
+            "start outside it whatever it does: move x0 inside, relax the bound, or declare it "
+            "soft with a weight")
 
 
 def scenario_reference_exprs(pr: Problem, sc: Scenario, t: ca.SX | None = None) -> ca.SX:

@@ -170,8 +170,13 @@ class SolverFamily:
         """Family-specific checks of a validated problem (ProblemError naming the item)."""
         for c in problem.constraints:
             if c.kind not in self.constraint_kinds:
-                raise ProblemError(f"constraint {c.name!r}: a {c.kind.replace('_', ' ')} "
-                                   f"constraint, which the {self.name} solver does not take")
+                hint = "; declare it soft with a weight" if c.soft is None and \
+                    c.kind + "_soft" in self.constraint_kinds else ""
+                kind = c.kind.replace("_", " ")
+                article = "an" if kind[0] in "aeiou" else "a"
+                raise ProblemError(f"constraint {c.name!r}: {article} {kind} "
+                                   f"constraint, which the {self.name} solver does not take"
+                                   + hint)
         if problem.reference_mode == "runtime" and not self.runtime_reference:
             raise UsageError(f"the {self.name} solver supports compiled references only")
 

@@ -457,6 +457,11 @@ def _vehicles_table():
     return vehicles_table
 
 
+def _constraints_table():
+    from .constraints import constraints_table
+    return constraints_table
+
+
 # The generic report kinds: name -> (the function, lazily; description; the options of
 # `nmpc-codegen report` it uses). Families add their own (SolverFamily.reports).
 REPORTS = {
@@ -472,6 +477,10 @@ REPORTS = {
                  "every scenario from its start and perturbed starts against the oracle (this "
                  "problem at each horizon, and with --also more problems at their own)",
                  ("solver", "preset", "controller", "also", "perturbations", "seed")),
+    "constraints": (lambda: _constraints_table(),
+                    "problems with state, terminal and soft constraints against the oracle: MSE "
+                    "ratio, worst violation, violation-free samples, instructions",
+                    ("solver", "preset", "controller", "also")),
     "robustness": (lambda: robustness_table, "plant mismatch, noise and sensor faults against "
                    "the nominal run", ("solver", "preset", "controller", "float", "scales",
                                        "disturbance", "noise")),

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..problem import Problem
-from ..status import DIVERGED, RECOVERED
+from ..status import DIVERGED, RECOVERED, SOFT_ACTIVE
 from .markdown import fmt, preamble, table
 
 RATIO = 1.25
@@ -76,19 +76,27 @@ class Oracles:
         return hashlib.sha256(blob).hexdigest()[:24]
 
     def mse(self, generated, settings) -> dict:
+        return self.run(generated, settings)["mse"]
+
+    def run(self, generated, settings) -> dict:
+        """{"mse": per tracked output, "max_constraint_violation": of the hard constraints}
+        of the oracle's closed loop."""
         from ..check.closed_loop import simulate
         from ..check.metrics import tracking_mse
-        from ..check.oracle import controller_for
+        from ..check.oracle import constraint_violation, controller_for
         key = self.key(generated, settings)
         if key in self.memory:
             return self.memory[key]
         path = self.folder / f"{key}.json" if self.folder is not None else None
         if path is not None and path.exists():
-            self.memory[key] = json.loads(path.read_text())
-            return self.memory[key]
+            cached = json.loads(path.read_text())
+            if "mse" in cached:  # else written before the violations were kept: rerun
+                self.memory[key] = cached
+                return cached
         pr = generated.problem
         run = simulate(pr, controller_for(generated, "barrier"), settings, generated.ocp)
-        value = {k: float(v) for k, v in tracking_mse(pr, run).items()}
+        value = {"mse": {k: float(v) for k, v in tracking_mse(pr, run).items()},
+                 "max_constraint_violation": constraint_violation(pr, run)}
         self.memory[key] = value
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,7 +112,8 @@ def evaluate(case: Case, generated, root: Path, oracles: Oracles) -> dict:
     settings = RunSettings.from_scenario(pr, pr.scenario(case.scenario), x0=case.x0)
     run = run_c(generated, settings, root)
     summary = run_summary(pr, run)
-    oracle = oracles.mse(generated, settings)
+    oracle_run = oracles.run(generated, settings)
+    oracle = oracle_run["mse"]
     ratios = {lab: (summary["mse"][lab] + SLACK) / (oracle[lab] + SLACK)
               for lab in pr.judged_outputs}
     inside = all(np.all(np.isfinite(run.u[:, j])) and np.all(run.u[:, j] > inp.lower)
@@ -117,7 +126,13 @@ def evaluate(case: Case, generated, root: Path, oracles: Oracles) -> dict:
               and all(r <= RATIO for r in ratios.values()))
     return {"ratios": ratios, "worst_ratio": max(ratios.values()) if ratios else 1.0,
             "oracle_mse": oracle, "mse": summary["mse"], "max_residual": summary["max_residual"],
-            "bound_distance": distance, "alarms": alarms, "inside": inside, "passed": passed}
+            "bound_distance": distance, "alarms": alarms, "inside": inside, "passed": passed,
+            "max_constraint_violation": summary.get("max_constraint_violation", 0.0),
+            "max_soft_violation": summary.get("max_soft_violation", 0.0),
+            "violation_free_samples": summary.get("violation_free_samples", len(run.t)),
+            "samples": len(run.t),
+            "soft_active_samples": int(np.sum((run.status & SOFT_ACTIVE) != 0)),
+            "oracle_max_constraint_violation": oracle_run["max_constraint_violation"]}
 
 
 def instructions(generated, root: Path) -> float | None:

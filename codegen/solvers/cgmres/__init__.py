@@ -22,7 +22,12 @@ class CgmresFamily(SolverFamily):
     default_preset = _options.DEFAULT_PRESET
     baseline_preset = "dissertation"  # Algorithm 6 as published
     variants = _options.VARIANTS
-    status_flags = ("CLIPPED", "NO_REFERENCE", "RECOVERED", "FALLBACK")
+    status_flags = ("CLIPPED", "NO_REFERENCE", "RECOVERED", "FALLBACK", "SOFT_ACTIVE")
+    # every general constraint as a term of the costs (derive/constraints.py); an equality
+    # only soft (the shooting step has no multiplier for it)
+    constraint_kinds = frozenset({"input_box", "equality_soft"} | {
+        f"{stage}_inequality{soft}" for stage in ("path", "first", "terminal")
+        for soft in ("", "_soft")})
     reports = {"variants": ("codegen.studies.reports:variants_table",
                             "the C/GMRES variants against the oracle (MSE ratio, residual, "
                             "instructions)", ("variants", "offsets"))}
@@ -70,8 +75,13 @@ class CgmresFamily(SolverFamily):
             calls.update({f"{p}_residual_lin": gn, f"{p}_terminal_hessian": gn,
                           f"{p}_riccati_backward": gn * N, f"{p}_riccati_forward": gn * N,
                           f"{p}_cost": gn * options.line_search})
+            if ocp_first_stage(problem):
+                calls[f"{p}_riccati_backward"] -= gn
+                calls[f"{p}_riccati_backward_first"] = gn
         else:
             calls[f"{p}_residual"] = options.evals_per_update
+        if problem.general_constraints:
+            calls[f"{p}_violation"] = 1
         return calls
 
     def solution_size(self, problem, options) -> int:
@@ -90,6 +100,10 @@ class CgmresFamily(SolverFamily):
         if options.step == "gauss_newton":
             functions += [ocp.residual_lin, ocp.terminal_hessian(options.hessian),
                           ocp.riccati_backward(options.hessian), ocp.riccati_forward]
+            if ocp.riccati_backward_first(options.hessian) is not None:
+                functions.append(ocp.riccati_backward_first(options.hessian))
+        if ocp.violation is not None:
+            functions.append(ocp.violation)
         if problem.reference_mode == "compiled":
             functions.append(ocp.reference(scenario, f"{problem.name}_reference"))
         if ocp.fallback is not None and options.recovery == "reinit":
@@ -109,6 +123,8 @@ class CgmresFamily(SolverFamily):
         spA, spB = ocp.jacobian_sparsity
         return {
             "gauss_newton": options.step == "gauss_newton",
+            "constraints": ocp.violation is not None,
+            "first_stage": ocp.first_stage_cost is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nun": n, "kdim": max(options.k_max, options.corrector_k,
                                   options.init_krylov_dim or n),
@@ -121,6 +137,10 @@ class CgmresFamily(SolverFamily):
             "state_size": (3 if pd else 2) * n,
             "solution_size": n,
         }
+
+
+def ocp_first_stage(problem) -> bool:
+    return any(c.stage == "first" for c in problem.general_constraints)
 
 
 FAMILY = CgmresFamily()

@@ -157,6 +157,11 @@ VARIANTS = {
                       "primal barrier with the preconditioner and the corrector"),
 }
 
+# The Newton budget of the gauss-newton step at least, where a problem declares general
+# constraints: measured on tests/test_constraints.py's cart and the examples of
+# docs/constraints.md (two or three steps lose the cart at its speed limit).
+CONSTRAINED_BUDGET = {"gn_iterations": 4, "line_search": 1}
+
 FLOAT_EPS = 1.1920929e-07
 # Krylov dimensions of a preset larger than the N nu unknowns of a short horizon are capped
 # at N nu (GMRES converges exactly there); a value the user sets is checked instead.
@@ -194,10 +199,16 @@ def float_fd_step(problem) -> float:
 def options_for(problem, preset, single_precision: bool, merged: dict,
                 base: CGMRESOptions) -> CGMRESOptions:
     """The validated options: `base` (the preset with `merged` applied); the preset's Krylov
-    dimensions capped at N nu where the user did not set them; float's fd_step."""
+    dimensions capped at N nu where the user did not set them; float's fd_step; the Newton
+    budget of a problem with general constraints."""
     n = problem.N * problem.nu
     caps = {k: n for k in KRYLOV_SETTINGS if k not in merged and getattr(base, k) > n}
     opts = replace(base, **caps)
+    if problem.general_constraints and opts.step == "gauss_newton":
+        # a constraint's barrier changes its curvature along a step (docs/constraints.md)
+        budget = {k: v for k, v in CONSTRAINED_BUDGET.items()
+                  if k not in merged and getattr(opts, k) < v}
+        opts = replace(opts, **budget)
     if "fd_step" not in merged:
         if single_precision:
             opts = replace(opts, fd_step=float_fd_step(problem))

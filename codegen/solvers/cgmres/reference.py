@@ -28,7 +28,7 @@ from ...derive import OcpFunctions, StageReference
 from ...errors import UsageError
 from ...problem import Problem
 from ...status import (BAD_ARGUMENT, BAD_TIME, CLIPPED, DIVERGED, FALLBACK, NO_REFERENCE,
-                       NONFINITE_INPUT, NOT_INITIALIZED, OK, RECOVERED)
+                       NONFINITE_INPUT, NOT_INITIALIZED, OK, RECOVERED, SOFT_ACTIVE)
 from ...vec import dot, norm
 from ..numerics import gmres
 from .options import CGMRESOptions
@@ -59,8 +59,12 @@ class CGMRESController:
             self._residual_lin = self.ocp.residual_lin
             self._terminal_hessian = self.ocp.terminal_hessian(options.hessian)
             self._backward = self.ocp.riccati_backward(options.hessian)
+            self._backward_first = self.ocp.riccati_backward_first(options.hessian) or \
+                self._backward
             self._forward = self.ocp.riccati_forward
         self._fallback = self.ocp.fallback
+        self._violation = self.ocp.violation
+        self.constraint_violation = 0.0  # worst hard violation over the last prediction
         self.reinit_pending = False
         self.runtime_reference = problem.reference_mode == "runtime"
         if not self.runtime_reference and reference is None:
@@ -451,11 +455,12 @@ class CGMRESController:
         pv = np.zeros(nx)
         K, k = [None] * N, [None] * N
         for i in reversed(range(N)):
-            out = self._backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
-                                 P[i * nr:(i + 1) * nr], dtau, self.params, self.weights,
-                                 L[i * nx:(i + 1) * nx], Anz[i * na:(i + 1) * na],
-                                 Bnz[i * nb:(i + 1) * nb], Pp, pv, Sigma[i * nu:(i + 1) * nu],
-                                 r[i * nu:(i + 1) * nu])
+            backward = self._backward_first if i == 0 else self._backward
+            out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
+                           P[i * nr:(i + 1) * nr], dtau, self.params, self.weights,
+                           L[i * nx:(i + 1) * nx], Anz[i * na:(i + 1) * na],
+                           Bnz[i * nb:(i + 1) * nb], Pp, pv, Sigma[i * nu:(i + 1) * nu],
+                           r[i * nu:(i + 1) * nu])
             Pp, pv, K[i], k[i] = (np.array(o).ravel() for o in out)
         dU = np.zeros(self.n)
         dx = np.zeros(nx)
@@ -585,7 +590,14 @@ class CGMRESController:
         else:
             self._F0_prev = self.F0(self.U, x, P, dtau)
             self.residual_norm = self.residual_of(self.U, self.mu, self._F0_prev)
+        if self._violation is not None and not status & DIVERGED:
+            status |= self._measure_constraints(x, P, dtau)
         return self._recover(status | self._monitor(), x, P, Pdot)
+
+    def _measure_constraints(self, x, P, dtau) -> int:
+        hard, soft = self._violation(self.U, x, P, dtau, self.params, self.weights)
+        self.constraint_violation = float(hard)
+        return SOFT_ACTIVE if float(soft) > 0.0 else OK
 
     def _recover(self, status: int, x, P, Pdot) -> tuple[np.ndarray, int]:
         """The input to return: the solution's first input; after a divergence (recovery

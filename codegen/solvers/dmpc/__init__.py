@@ -5,8 +5,10 @@ SQP with an interior-point box QP."""
 
 from __future__ import annotations
 
+import casadi as ca
+
 from ...derive.decomposition import check_decomposition
-from ...errors import UsageError
+from ...errors import ProblemError, UsageError
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -33,8 +35,19 @@ class DmpcFamily(SolverFamily):
     def priority(self, problem: Problem) -> int:
         return 2 if problem.allocation is not None else 0
 
+    # state constraints on every stage and at the end, as terms of the horizon problems'
+    # costs (derive/constraints.py); none on the inputs, none on the first stage only
+    constraint_kinds = frozenset({"input_box", "equality_soft", "path_inequality",
+                                  "path_inequality_soft", "terminal_inequality",
+                                  "terminal_inequality_soft"})
+
     def validate(self, problem: Problem) -> None:
         super().validate(problem)
+        for c in problem.general_constraints:
+            if ca.depends_on(c.expr, problem.u_sym):
+                raise ProblemError(f"constraint {c.name!r}: depends on the inputs; the "
+                                   "distributed solvers take constraints on the states only "
+                                   "(each subproblem decides one force)")
         check_decomposition(problem)
 
     def options_for(self, problem, preset=None, single_precision=False, **overrides):

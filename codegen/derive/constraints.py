@@ -1,0 +1,91 @@
+"""General constraints (everything but the input boxes) as terms of the OCP's costs.
+
+Single shooting leaves the inputs as the only decision variables, so a constraint on states
+couples every earlier input; each solver would need its own constrained step. Instead every
+constraint becomes a smooth term of the stage cost of the stages it holds on (path: every
+stage, first: stage 0, terminal: the terminal cost), and every layer that takes the costs
+(the residual, the linearizations, the Riccati stage functions, the cost, the oracle in its
+barrier mode, the distributed subproblems) takes the constraints with them, unchanged.
+
+For each finite side of each entry, with the margin z = (upper - g) / scale or
+(g - lower) / scale (positive inside):
+
+    hard  barrier * beta(z), beta the relaxed logarithmic barrier (Hauser and Saccon 2006;
+          Feller and Ebenbauer 2017): -log z for z > delta, and for z <= delta its
+          second-order Taylor expansion at delta, 0.5 ((z - 2 delta) / delta)^2 - 0.5 - log delta.
+          Twice continuously differentiable and finite everywhere, so a start or a
+          disturbance outside the set is pushed back instead of making the solver fail.
+          Inside it is the interior-point barrier of the input bounds: at an active
+          constraint the margin is barrier / (the cost's pull on z); the slope at the
+          boundary, 2 barrier / delta, is the largest pull it can hold without a violation.
+    soft  weight * max(0, -z * scale)^2: the quadratic penalty of a slack, the slack
+          eliminated in closed form (min_s weight s^2 subject to g - s <= upper); a violation
+          v costs weight * v^2 per second of the horizon, in the units of the stage cost.
+
+An equality (lower == upper) is soft only: weight * (g - value)^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+from ..problem import Problem
+from ..problem.constraints import Constraint
+
+# The relaxed barrier's switch point in units of the constraint's scale.
+RELAX = 1e-3
+
+
+def sides(c: Constraint):
+    """(entry, sign, bound) of every finite side: the margin is sign * (bound - g)."""
+    for k, (lo, hi) in enumerate(zip(c.lower, c.upper)):
+        if lo == hi:
+            yield k, 0, lo
+            continue
+        if math.isfinite(hi):
+            yield k, 1, hi
+        if math.isfinite(lo):
+            yield k, -1, lo
+
+
+def relaxed_log(z: ca.SX, delta: float = RELAX) -> ca.SX:
+    quad = 0.5 * ((z - 2 * delta) / delta) ** 2 - 0.5 - math.log(delta)
+    return ca.if_else(z > delta, -ca.log(ca.fmax(z, delta)), quad)
+
+
+def term(c: Constraint, g: ca.SX) -> ca.SX:
+    """The cost term of constraint c with its expression evaluated to g."""
+    out = ca.SX(0)
+    for k, sign, bound in sides(c):
+        if sign == 0:
+            out += c.soft * (g[k] - bound) ** 2
+        elif c.soft is not None:
+            out += c.soft * ca.fmax(0, sign * (g[k] - bound)) ** 2
+        else:
+            out += c.barrier * relaxed_log(sign * (bound - g[k]) / c.scale)
+    return out
+
+
+def violation(c: Constraint, g: ca.SX) -> ca.SX:
+    """The largest violation of c at g (0 inside), in the constraint's own units."""
+    out = ca.SX(0)
+    for k, sign, bound in sides(c):
+        v = ca.fabs(g[k] - bound) if sign == 0 else ca.fmax(0, sign * (g[k] - bound))
+        out = ca.fmax(out, v)
+    return out
+
+
+def of_stage(problem: Problem, stage: str) -> list[Constraint]:
+    return [c for c in problem.general_constraints if c.stage == stage]
+
+
+def stage_term(problem: Problem, stage: str, hard: bool = True) -> ca.SX:
+    """The sum of the cost terms of the constraints on `stage` ("path", "first",
+    "terminal"); hard=False leaves the hard ones out (the oracle enforces those exactly)."""
+    out = ca.SX(0)
+    for c in of_stage(problem, stage):
+        if hard or c.soft is not None:
+            out += term(c, c.expr)
+    return out

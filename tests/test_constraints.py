@@ -1,0 +1,253 @@
+"""General constraints (path, first-stage, terminal; hard and soft; soft equalities): the
+terms they add to the OCP, the generated C of every C/GMRES preset compiled with -Werror and
+run against the Python reference, the constraints held where they bind, SOFT_ACTIVE and the
+reported violation identical in C and Python, the oracle's exact mode, the errors."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from codegen import Problem, Scenario
+from codegen.build import generate
+from codegen.check.closed_loop import RunSettings, simulate
+from codegen.check.oracle import OracleNLP, sample_violations
+from codegen.check.verify import generated_for, verify
+from codegen.derive import OcpFunctions
+from codegen.derive.constraints import RELAX, relaxed_log
+from codegen.errors import ProblemError
+from codegen.solvers import get as solver_family
+from codegen.status import DIVERGED, RECOVERED, SOFT_ACTIVE
+
+from conftest import compilers
+from test_problem_matrix import _compile
+
+SPEED_LIMIT = 0.25
+
+
+def cart(name="c_cart", speed=SPEED_LIMIT, soft_floor=True, first=True, terminal=True,
+         equality=False) -> Problem:
+    """A cart (position, speed; force input) tracking a sine whose speed peaks at 0.4, with a
+    hard speed limit that binds, a first-stage limit on the commanded force's effect, a
+    terminal set, and a soft floor on the position that the reference goes below."""
+    ocp = Problem(name, sample_time=0.1, horizon=8)
+    x, v = ocp.states(["x", "v"], scale=[0.5, 0.2])
+    a = ocp.input("a", -2.0, 2.0)
+    xd, vd = ocp.references(["xd", "vd"])
+    ocp.set_dynamics([v, a - 0.2 * v])
+    ocp.set_stage_cost(10 * (x - xd) ** 2 + (v - vd) ** 2 + 0.05 * a ** 2)
+    ocp.set_terminal_cost(20 * (x - xd) ** 2 + (v - vd) ** 2)
+    ocp.tracking_error("x", "x", "xd")
+    ocp.constrain(v, -speed, speed, name="speed_limit", scale=0.1)
+    if first:
+        ocp.constrain(v + 0.1 * a, upper=0.35, name="first_push", stage="first", scale=0.1)
+    if terminal:
+        ocp.constrain(x - xd, -0.3, 0.3, name="terminal_set", stage="terminal", scale=0.1)
+    if soft_floor:
+        ocp.constrain(x, lower=-0.2, name="floor", soft=200.0)
+    if equality:
+        ocp.constrain(v - vd, 0.0, 0.0, name="match_speed", soft=5.0)
+    ocp.add_scenario(Scenario("sine", lambda t: [0.4 * ca.sin(t), 0.4 * ca.cos(t)],
+                              [0.0, 0.0], 8.0))
+    return ocp
+
+
+def test_relaxed_barrier_is_twice_differentiable_at_its_switch():
+    z = ca.SX.sym("z")
+    b = relaxed_log(z)
+    f = ca.Function("f", [z], [b, ca.gradient(b, z), ca.hessian(b, z)[0]])
+    below = [float(v) for v in f(RELAX * (1 - 1e-9))]
+    above = [float(v) for v in f(RELAX * (1 + 1e-9))]
+    assert np.allclose(below, above, rtol=1e-6)
+    assert above[1] == pytest.approx(-1 / RELAX, rel=1e-6)
+    assert all(math.isfinite(float(v)) for v in f(-10.0))  # finite outside the set too
+
+
+def test_terms_enter_the_costs_of_their_stages():
+    pr = cart(equality=True)
+    ocp = OcpFunctions(pr)
+    assert ocp.first_stage_cost is not None
+    # no constraints: the costs are the problem's own, the same expressions
+    plain = OcpFunctions(cart(first=False, terminal=False, soft_floor=False, speed=10.0))
+    assert plain.first_stage_cost is None
+    # the exact mode of the oracle leaves the hard terms out and keeps the soft ones
+    exact = OcpFunctions(pr, hard_terms=False)
+    xs = [0.1, 0.3]  # speed above the limit: only the hard term differs
+    f = ca.Function("l", [pr.x_sym, pr.u_sym, pr.ref_sym], [ocp.stage_cost])
+    g = ca.Function("l", [pr.x_sym, pr.u_sym, pr.ref_sym], [exact.stage_cost])
+    h = ca.Function("l", [pr.x_sym, pr.u_sym, pr.ref_sym], [pr.stage_cost])
+    assert float(f(xs, 0.0, [0.0, 0.3])) > float(g(xs, 0.0, [0.0, 0.3]))
+    # soft equality: its penalty 5 (v - vd)^2 is in both
+    assert float(g(xs, 0.0, [0.0, 0.1])) == pytest.approx(
+        float(h(xs, 0.0, [0.0, 0.1])) + 5 * 0.2 ** 2)
+
+
+@pytest.mark.parametrize("preset", list(solver_family("cgmres").presets))
+def test_constrained_problem_compiles_warning_free(tmp_path, preset):
+    gen = generate(cart(equality=True), tmp_path / "gen", solver="cgmres", preset=preset)
+    header = (gen.path / "c_cart.h").read_text()
+    assert "c_cart_constraint_violation" in header and "C_CART_SOFT_ACTIVE" in header
+    for cc in compilers():
+        _compile(gen.path, cc)
+    _compile(gen.path, compilers()[0], ["-DC_CART_SINGLE_PRECISION"])
+
+
+@pytest.mark.parametrize("preset", ["robust", "dissertation"])
+def test_continuation_presets_agree_with_python_in_replay(build_root, preset):
+    """The C/GMRES continuation presets take the constraints too (C against Python, step by
+    step); they lose a binding one in closed loop (docs/constraints.md), so the closed loop is
+    compared only where the Python reference tracked."""
+    report = verify(cart(), preset=preset, root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+
+
+def test_c_agrees_with_python_and_the_constraints_hold(build_root):
+    report = verify(cart(), root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["closed_loop_checked"]
+    c, py = report["_runs"]["C"], report["_runs"]["Python"]
+    assert np.array_equal(c.status, py.status)  # SOFT_ACTIVE decided alike
+    assert not np.any(c.status & (DIVERGED | RECOVERED))
+    # the speed limit binds (the reference's speed is 0.4) and holds to the barrier's
+    # relaxation; the soft floor is violated at times (the reference goes to -0.4)
+    assert np.max(np.abs(c.x[:, 1])) > SPEED_LIMIT - 0.02
+    assert report["max_constraint_violation"] < 1e-3
+    assert np.any(c.status & SOFT_ACTIVE) and not np.all(c.status & SOFT_ACTIVE)
+    assert report["max_soft_violation"] > 0.0
+
+
+def test_reported_violation_is_the_pythons(build_root, tmp_path):
+    """The C API's worst predicted violation after each update equals the reference's."""
+    from codegen import load_controller
+    pr = cart(speed=0.15)  # binds hard: the relaxation is entered at times
+    gen = generated_for(pr, None, None, build_root, "cgmres")
+    ctrl = load_controller(gen.path, build_dir=build_root)
+    ref = gen.controller()
+    settings = RunSettings.from_scenario(gen.problem, gen.scenario, duration=3.0)
+    py = simulate(gen.problem, ref, settings, gen.ocp)
+    seen = []
+    for k, (t, x) in enumerate(zip(py.t, py.x)):
+        if k == 0:
+            ctrl.init(t, x)
+            ref2 = gen.controller()
+            ref2.init(t, x)
+            continue
+        u, st = ctrl.update(t, x)
+        u2, st2 = ref2.update(t, x)
+        assert int(st) == st2
+        assert ctrl.constraint_violation == pytest.approx(ref2.constraint_violation,
+                                                          rel=1e-8, abs=1e-12)
+        seen.append(ref2.constraint_violation)
+    assert max(seen) >= 0.0
+
+
+def test_oracle_exact_mode_holds_hard_constraints_exactly():
+    pr = cart(speed=0.1)
+    ocp = OcpFunctions(pr)
+    nlp = OracleNLP(pr, ocp, bounds="hard")
+    P = np.tile([0.0, 0.4], pr.N + 1)
+    sol = nlp.solve(np.array([0.0, 0.05]), P, 0.1, pr.default_parameters(),
+                    pr.default_weights(), np.zeros(pr.N))
+    assert sol.success
+    X = np.array(ocp.predicted_states(sol.U, [0.0, 0.05], P, 0.1, [])).reshape(-1, 2)
+    speed = np.abs(X[:-1, 1])  # path constraints: stages 0..N-1 (x_N: terminal ones)
+    assert np.max(speed) <= 0.1 + 1e-7   # the limit, exactly
+    assert np.max(speed) >= 0.1 - 1e-4   # and it binds
+    # the closed-loop measure counts what leaves the set, in the constraint's units
+    run = type("Run", (), {"t": np.zeros(2), "x": np.array([[0.0, 0.05], [0.0, 0.13]]),
+                           "u": np.zeros((2, 1)), "ref": np.zeros((2, 2))})()
+    assert sample_violations(pr, run) == pytest.approx([0.0, 0.03])
+
+
+def test_hard_equality_is_refused_with_the_way_out():
+    pr = cart(first=False, terminal=False, soft_floor=False)
+    pr.constrain(pr.x_sym[0] - pr.ref_sym[0], 0.0, 0.0, name="match")
+    with pytest.raises(ProblemError, match=r"constraint 'match'.*equality.*soft with a weight"):
+        generate(pr, "/tmp/never-written", solver="cgmres")
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"lower": 1.0, "upper": 0.0}, "lower bound 1.0 above upper bound 0.0"),
+    ({"lower": -math.inf, "upper": math.inf}, "no finite bound"),
+    ({"upper": 1.0, "scale": 0.0}, "scale and barrier must be positive"),
+    ({"upper": 1.0, "soft": -1.0}, "soft weight -1.0 must be positive"),
+    ({"upper": 1.0, "stage": "middle"}, "stage 'middle'"),
+])
+def test_malformed_constraints_are_refused_by_name(kwargs, message):
+    pr = cart(first=False, terminal=False, soft_floor=False)
+    with pytest.raises(ProblemError, match=f"constraint 'bad'.*{message}"):
+        pr.constrain(pr.x_sym[0], name="bad", **kwargs)
+
+
+def test_terminal_constraint_on_an_input_is_refused():
+    pr = cart(first=False, terminal=False, soft_floor=False)
+    pr.constrain(pr.u_sym[0], upper=1.0, name="end_push", stage="terminal")
+    with pytest.raises(ProblemError, match="end_push.*terminal constraint may use states"):
+        generate(pr, "/tmp/never-written", solver="cgmres")
+
+
+@pytest.mark.parametrize("controller", ["nmpc", "dmpc", "mdmpc"])
+def test_distributed_solvers_take_state_constraints(build_root, controller):
+    """A sway-speed limit of 0.05 m/s (the unconstrained controllers reach 0.26-0.55 m/s on
+    the nominal sine), in the centralized and the distributed horizon problems: C against
+    Python; the limit held after the transient. In the transient the fixed two SQP
+    iterations overshoot it (up to 0.086 m/s measured), and mDMPC's contraction constraint,
+    which decides each first force, overrides it (0.154 m/s: docs/constraints.md)."""
+    from falcon_dmpc import make_problem
+    limit = 0.05
+    pr = make_problem("falcon_dmpc_sway")
+    pr.constrain(pr.x_sym[4], -limit, limit, name="sway_limit", scale=0.05,
+                 barrier=1.0)  # the Falcon's costs pull hard (docs/constraints.md)
+    r = verify(pr, "dmpc-sine", None, 10.0, root=build_root, solver="dmpc",
+               options={"controller": controller})
+    assert r["passed"], r["failures"]
+    assert r["closed_loop_checked"]
+    c = r["_runs"]["C"]
+    sway = np.abs(c.x[:, 4])
+    assert np.max(sway) < (0.2 if controller == "mdmpc" else 2 * limit)
+    assert np.max(sway[c.t >= 3.0]) < limit + 2e-3
+
+
+def test_distributed_solvers_refuse_input_constraints():
+    from falcon_dmpc import make_problem
+    pr = make_problem("falcon_dmpc_bad")
+    pr.constrain(pr.u_sym[0] + pr.u_sym[1], upper=600.0, name="power")
+    with pytest.raises(ProblemError, match="constraint 'power'.*(inputs|does not take)"):
+        generate(pr, "/tmp/never-written", solver="dmpc")
+
+
+@pytest.mark.parametrize("mixed,upper,refused", [(False, 0.25, True), (True, 0.5, True),
+                                                (True, 0.9, False)])
+def test_hard_constraint_infeasible_at_the_start_is_refused(mixed, upper, refused):
+    """x0 has v = 1: v <= 0.25 fails whatever the input; v + 0.1 a <= 0.5 with |a| <= 2
+    cannot be met either (0.8 at best), v + 0.1 a <= 0.9 can (a = -2)."""
+    from codegen.problem.validation import validate
+    pr = cart(first=False, terminal=False, soft_floor=False, speed=10.0)
+    v, a = pr.x_sym[1], pr.u_sym[0]
+    pr.constrain(v + 0.1 * a if mixed else v, upper=upper, name="limit", stage="first")
+    pr.add_scenario(Scenario("fast", lambda t: [0.0, 0.0], [0.0, 1.0], 1.0))
+    if not refused:
+        validate(pr)
+        return
+    with pytest.raises(ProblemError, match=r"constraint 'limit': hard, and violated at the "
+                       r"start of scenario 'fast' by every input"):
+        validate(pr)
+
+
+def test_verify_json_reports_the_violation_beside_the_oracle(build_root):
+    """The contract of the checks: verify --oracle --json prints max_constraint_violation
+    beside mse and oracle_mse."""
+    import json
+
+    from conftest import EXAMPLES, cli
+    proc = cli("verify", EXAMPLES / "falcon_speed_limit.py", "--scenario", "circle",
+               "--duration", "3", "--oracle", "--json", build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["passed"], report["failures"]
+    assert {"mse", "oracle_mse", "max_constraint_violation"} <= set(report)
+    assert 0.0 <= report["max_constraint_violation"] < 5e-3  # m/s, the limits hold
+    assert report["oracle_max_constraint_violation"] < 5e-3
