@@ -154,6 +154,10 @@ def test_oracle_exact_mode_holds_hard_constraints_exactly():
                     pr.default_weights(), np.zeros(pr.N))
     assert sol.success
     X = np.array(ocp.predicted_states(sol.U, [0.0, 0.05], P, 0.1, [])).reshape(-1, 2)
+    multiple = OracleNLP(pr, ocp, bounds="hard", formulation="multiple").solve(
+        np.array([0.0, 0.05]), P, 0.1, pr.default_parameters(), pr.default_weights(),
+        np.zeros(pr.N))
+    assert multiple.J == pytest.approx(sol.J, rel=1e-8)  # states as variables: same optimum
     speed = np.abs(X[:-1, 1])  # path constraints: stages 0..N-1 (x_N: terminal ones)
     assert np.max(speed) <= 0.1 + 1e-7   # the limit, exactly
     assert np.max(speed) >= 0.1 - 1e-4   # and it binds

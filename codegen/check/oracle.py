@@ -80,7 +80,7 @@ class OracleNLP:
             self._lbg = self._ubg = np.zeros(0)
             if exact:
                 G, self._lbg, self._ubg = hard_constraints(
-                    problem, ocp._forward(U, x0, P, dtau, th), ocp._blocks(U, P), th)
+                    problem, ocp.forward_states(U, x0, P, dtau, th), ocp.blocks(U, P), th)
                 nlp["g"] = G
         else:
             X = ca.SX.sym("X", nx * N)
@@ -93,7 +93,7 @@ class OracleNLP:
                                      problem.weight_sym], [ocp.terminal_cost])
             for i in range(N):
                 g.append(xs[i + 1] - (xs[i] + dtau * phi(xs[i], us[i], ps[i], dtau, th)))
-                J += dtau * ocp._stage(i)[1](xs[i], us[i], ps[i], th, w)
+                J += dtau * ocp.stage(i)[1](xs[i], us[i], ps[i], th, w)
             J += term(xs[N], ps[N], th, w) + dtau * barrier
             self._lbg = self._ubg = np.zeros(nx * N)
             if exact:

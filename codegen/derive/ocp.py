@@ -129,7 +129,7 @@ class OcpFunctions:
                           [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
         return adj, ca.Function("l0", [x, u, p, th, w], [self.first_stage_cost])
 
-    def _stage(self, i: int):
+    def stage(self, i: int):
         """(adjoint, cost) of stage i."""
         return self._first_stage_functions if i == 0 else \
             (self._stage_functions[1], self._stage_functions[3])
@@ -144,15 +144,17 @@ class OcpFunctions:
         dtau = ca.SX.sym("dtau")
         return U, x0, P, dtau, pr.param_sym, pr.weight_sym
 
-    def _blocks(self, U, P):
+    def blocks(self, U, P):
+        """The stage inputs u_0..u_{N-1} and stage references p_0..p_N of U and P."""
         pr = self.problem
         us = [U[pr.nu * i: pr.nu * (i + 1)] for i in range(self.N)]
         ps = [P[pr.nref * i: pr.nref * (i + 1)] for i in range(self.N + 1)]
         return us, ps
 
-    def _forward(self, U, x0, P, dtau, th):
+    def forward_states(self, U, x0, P, dtau, th):
+        """The predicted states x_0..x_N (symbolic in U, x0, P, dtau, params)."""
         fwd = self._stage_functions[0]
-        us, ps = self._blocks(U, P)
+        us, ps = self.blocks(U, P)
         xs = [x0]
         for i in range(self.N):
             xs.append(fwd(xs[i], us[i], ps[i], dtau, th))
@@ -163,12 +165,12 @@ class OcpFunctions:
         """F0(U, x0, P, dtau, params, weights): stacked H_u^T of every stage, no barrier."""
         U, x0, P, dtau, th, w = self._horizon_symbols
         _, _, gx, _, _ = self._stage_functions
-        us, ps = self._blocks(U, P)
-        xs = self._forward(U, x0, P, dtau, th)
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
         lam = gx(xs[self.N], ps[self.N], th, w)
         F = [None] * self.N
         for i in reversed(range(self.N)):
-            lam, F[i] = self._stage(i)[0](xs[i], us[i], lam, ps[i], dtau, th, w)
+            lam, F[i] = self.stage(i)[0](xs[i], us[i], lam, ps[i], dtau, th, w)
         return ca.Function(f"{self.problem.name}_residual", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.vertcat(*F))],
                            ["U", "x0", "P", "dtau", "params", "weights"],
@@ -179,11 +181,11 @@ class OcpFunctions:
         """J(U, x0, P, dtau, params, weights) = sum dtau * l_i + g(x_N), no barrier."""
         U, x0, P, dtau, th, w = self._horizon_symbols
         _, _, _, _, g = self._stage_functions
-        us, ps = self._blocks(U, P)
-        xs = self._forward(U, x0, P, dtau, th)
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
         J = g(xs[self.N], ps[self.N], th, w)
         for i in range(self.N):
-            J += dtau * self._stage(i)[1](xs[i], us[i], ps[i], th, w)
+            J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)
         return ca.Function(f"{self.problem.name}_cost", [U, x0, P, dtau, th, w], [ca.densify(J)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["J"], {"cse": True})
 
@@ -197,8 +199,8 @@ class OcpFunctions:
         if not pr.general_constraints:
             return None
         U, x0, P, dtau, th, w = self._horizon_symbols
-        us, ps = self._blocks(U, P)
-        xs = self._forward(U, x0, P, dtau, th)
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
         worst = {True: ca.SX(0), False: ca.SX(0)}
         for c in pr.general_constraints:
             g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
@@ -216,7 +218,7 @@ class OcpFunctions:
     def predicted_states(self) -> ca.Function:
         """X(U, x0, P, dtau, params): the predicted states x_0..x_N, stacked."""
         U, x0, P, dtau, th, _ = self._horizon_symbols
-        xs = self._forward(U, x0, P, dtau, th)
+        xs = self.forward_states(U, x0, P, dtau, th)
         return ca.Function(f"{self.problem.name}_predict", [U, x0, P, dtau, th],
                            [ca.densify(ca.vertcat(*xs))], ["U", "x0", "P", "dtau", "params"],
                            ["X"])
@@ -288,12 +290,12 @@ class OcpFunctions:
         pr = self.problem
         U, x0, P, dtau, th, w = self._horizon_symbols
         _, _, gx, _, g = self._stage_functions
-        us, ps = self._blocks(U, P)
-        xs = self._forward(U, x0, P, dtau, th)
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
         d, _, A, B = self._linear_stage
         J = g(xs[self.N], ps[self.N], th, w)
         for i in range(self.N):
-            J += dtau * self._stage(i)[1](xs[i], us[i], ps[i], th, w)
+            J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)
         jac = ca.Function("stage_jacobians", [pr.x_sym, pr.u_sym, pr.ref_sym, d, pr.param_sym],
                           [nonzeros(A), nonzeros(B)])
         Anz, Bnz = [], []
@@ -305,7 +307,7 @@ class OcpFunctions:
         lams[self.N] = gx(xs[self.N], ps[self.N], th, w)
         F = [None] * self.N
         for i in reversed(range(self.N)):
-            lams[i], F[i] = self._stage(i)[0](xs[i], us[i], lams[i + 1], ps[i], dtau, th, w)
+            lams[i], F[i] = self.stage(i)[0](xs[i], us[i], lams[i + 1], ps[i], dtau, th, w)
         return ca.Function(f"{pr.name}_residual_lin", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.vertcat(*F)), ca.densify(J),
                             ca.densify(ca.vertcat(*xs)), ca.densify(ca.vertcat(*lams[1:])),
