@@ -77,6 +77,13 @@ def violation(c: Constraint, g: ca.SX) -> ca.SX:
     return out
 
 
+def stage_indices(c: Constraint, N: int):
+    """(stage, input stage) of every stage c holds on over a horizon of N: path 0..N-1,
+    first 0, terminal N (whose expression uses no input: the last one is passed)."""
+    stages = {"path": range(N), "first": [0], "terminal": [N]}[c.stage]
+    return [(i, min(i, N - 1)) for i in stages]
+
+
 def of_stage(problem: Problem, stage: str) -> list[Constraint]:
     return [c for c in problem.general_constraints if c.stage == stage]
 

@@ -99,20 +99,23 @@ class OcpFunctions:
         pr = self.problem
         x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
         dtau = ca.SX.sym("dtau")
-        lam = ca.SX.sym("lam", pr.nx)
         phi = self.increment(x, u, p, dtau, th)
         fwd = ca.Function("fwd", [x, u, p, dtau, th], [x + dtau * phi])
-
-        def adjoint(ell_expr, name):
-            H = ell_expr + ca.dot(lam, phi)
-            return ca.Function(name, [x, u, lam, p, dtau, th, w],
-                               [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
-
-        adj = adjoint(self.stage_cost, "adj")
+        adj, ell = self._stage_pair(self.stage_cost, "")
         gx = ca.Function("gx", [x, p, th, w], [ca.gradient(self.terminal_cost, x)])
-        ell = ca.Function("l", [x, u, p, th, w], [self.stage_cost])
         g = ca.Function("g", [x, p, th, w], [self.terminal_cost])
         return fwd, adj, gx, ell, g
+
+    def _stage_pair(self, ell_expr: ca.SX, suffix: str):
+        """(adjoint, cost) functions of a stage whose cost is ell_expr."""
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        lam = ca.SX.sym("lam", pr.nx)
+        H = ell_expr + ca.dot(lam, self.increment(x, u, p, dtau, th))
+        adj = ca.Function(f"adj{suffix}", [x, u, lam, p, dtau, th, w],
+                          [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
+        return adj, ca.Function(f"l{suffix}", [x, u, p, th, w], [ell_expr])
 
     @cached_property
     def _first_stage_functions(self):
@@ -120,14 +123,7 @@ class OcpFunctions:
         add to its cost."""
         if self.first_stage_cost is None:
             return self._stage_functions[1], self._stage_functions[3]
-        pr = self.problem
-        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
-        dtau = ca.SX.sym("dtau")
-        lam = ca.SX.sym("lam", pr.nx)
-        H = self.first_stage_cost + ca.dot(lam, self.increment(x, u, p, dtau, th))
-        adj = ca.Function("adj0", [x, u, lam, p, dtau, th, w],
-                          [lam + dtau * ca.gradient(H, x), ca.gradient(H, u)])
-        return adj, ca.Function("l0", [x, u, p, th, w], [self.first_stage_cost])
+        return self._stage_pair(self.first_stage_cost, "0")
 
     def stage(self, i: int):
         """(adjoint, cost) of stage i."""
@@ -204,10 +200,8 @@ class OcpFunctions:
         worst = {True: ca.SX(0), False: ca.SX(0)}
         for c in pr.general_constraints:
             g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
-            stages = {"path": range(self.N), "first": [0], "terminal": [self.N]}[c.stage]
-            for i in stages:
-                u = us[min(i, self.N - 1)]  # a terminal constraint does not use it
-                v = constraints.violation(c, g(xs[i], u, ps[i], th))
+            for i, j in constraints.stage_indices(c, self.N):
+                v = constraints.violation(c, g(xs[i], us[j], ps[i], th))
                 worst[c.soft is None] = ca.fmax(worst[c.soft is None], v)
         return ca.Function(f"{pr.name}_violation", [U, x0, P, dtau, th, w],
                            [worst[True], worst[False]],

@@ -18,20 +18,18 @@ def constraints_table(problem, scenarios, horizons, root, command, progress=None
     problems = [(problem.replace(N=N), scenarios) for N in horizons] + [
         (p, list(p.scenarios)) for p in (load_problem(a) for a in also)]
     oracles = Oracles(root / "oracle")
-    todo = [(pr, c) for pr, scs in problems for c in cases(pr, scs, perturbations=0)]
+    total = sum(len(scs) for _, scs in problems)
     rows, done = [], 0
     for pr, scs in problems:
         def build(sc, pr=pr):
             return generated_for(pr, sc, choice.preset, root, choice.solver, **choice.overrides())
         per_update = instructions(build(scs[0]), root)
         kinds = "; ".join(c.describe() for c in pr.general_constraints)
-        for pr_, case in todo:
-            if pr_ is not pr:
-                continue
+        for case in cases(pr, scs, perturbations=0):
             r = evaluate(case, build(case.scenario), root, oracles)
             done += 1
             if progress:
-                progress(done, len(todo))
+                progress(done, total)
             rows.append([f"{pr.name} N={pr.N}", kinds, case.scenario,
                          " / ".join(f"{lab} {fmt(v)}" for lab, v in r["ratios"].items()),
                          fmt(r["max_constraint_violation"]),

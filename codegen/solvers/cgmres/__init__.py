@@ -5,6 +5,7 @@ continuation step by forward-difference GMRES, optionally a Newton corrector. Pr
 
 from __future__ import annotations
 
+from ...derive.constraints import of_stage
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -75,7 +76,7 @@ class CgmresFamily(SolverFamily):
             calls.update({f"{p}_residual_lin": gn, f"{p}_terminal_hessian": gn,
                           f"{p}_riccati_backward": gn * N, f"{p}_riccati_forward": gn * N,
                           f"{p}_cost": gn * options.line_search})
-            if ocp_first_stage(problem):
+            if of_stage(problem, "first"):
                 calls[f"{p}_riccati_backward"] -= gn
                 calls[f"{p}_riccati_backward_first"] = gn
         else:
@@ -137,10 +138,6 @@ class CgmresFamily(SolverFamily):
             "state_size": (3 if pd else 2) * n,
             "solution_size": n,
         }
-
-
-def ocp_first_stage(problem) -> bool:
-    return any(c.stage == "first" for c in problem.general_constraints)
 
 
 FAMILY = CgmresFamily()
