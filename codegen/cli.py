@@ -296,8 +296,28 @@ def parser() -> argparse.ArgumentParser:
                    help="write the chosen settings here (for build --settings FILE)")
     t.add_argument("--table", default=None, metavar="FILE.md",
                    help="also write the table it decided from")
+    c = sub.add_parser("campaign", help="many C closed loops declared by SPEC.toml (plant, "
+                       "disturbances, noise, faults, starts, grid) on Dask; results as Parquet",
+                       formatter_class=fmt)
+    c.add_argument("problem", metavar="PROBLEM.py", help="problem description file")
+    c.add_argument("spec", metavar="SPEC.toml", help="the campaign (docs/campaigns.md)")
+    c.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="results folder (results.parquet, summary.md, img/, tasks/); a "
+                        "campaign started there before resumes")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler (tcp://host:8786); default: a "
+                        "LocalCluster on this machine")
+    c.add_argument("--workers", type=_positive_int, default=None, metavar="K",
+                   help="worker processes of the LocalCluster (default: one per core)")
+    c.add_argument("--replay", type=int, default=None, metavar="LOOP",
+                   help="run loop LOOP alone here: its row, trajectory CSV and plot")
+    c.add_argument("--retry-failed", action="store_true",
+                   help="run the tasks that recorded a failed loop again")
+    c.add_argument("--build-dir", default=None, metavar="DIR",
+                   help="the workers' cache of generated folders and harnesses (default: "
+                        "$NMPC_CODEGEN_BUILD_DIR or ~/.cache/nmpc-codegen on each worker)")
     _SUBPARSERS.update({"build": b, "simulate": s, "verify": v, "bench": bn, "report": r,
-                        "tune": t})
+                        "tune": t, "campaign": c})
     return top
 
 
@@ -781,8 +801,48 @@ def cmd_tune(args) -> int:
     return 0 if record["all_cases_tracked"] else 1
 
 
+def cmd_campaign(args) -> int:
+    from .campaign import replay, run_campaign
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o/--output {out}: is a file; give a folder")
+    if args.replay is not None:
+        from .check.closed_loop import Trajectory
+        from .check.plot import plot_runs
+        from .problem import load_problem
+        result = replay(args.problem, args.spec, out, args.replay, args.build_dir)
+        row = result["row"]
+        for key, value in row.items():
+            print(f"{key}: {value}")
+        if result["identical"] is not None:
+            print("identical to the campaign's row: " + ("yes" if result["identical"] else
+                                                         "NO"))
+        problem = load_problem(args.problem)
+        data = np.loadtxt(result["csv"], delimiter=",", skiprows=1, ndmin=2)
+        nx, nu, nr = problem.nx, problem.nu, problem.nref
+        k = 1 + nx + nu + nr
+        traj = Trajectory(data[:, 0], data[:, 1:1 + nx], data[:, 1 + nx:1 + nx + nu],
+                          data[:, 1 + nx + nu:k], data[:, k].astype(np.int64), data[:, k + 1])
+        png = plot_runs(problem.replace(N=int(row.get("N", problem.N))), {f"loop {args.replay}":
+                                                                         traj},
+                        out / f"replay-{args.replay}.png", title=f"campaign loop {args.replay}")
+        print(f"trajectory: {result['csv']}; plot: {png}")
+        return 0 if result["identical"] in (None, True) else 1
+    record = run_campaign(args.problem, args.spec, out, args.scheduler, args.workers,
+                          args.build_dir, args.retry_failed, log=note)
+    rate = f", {record['loops_per_s']:.1f} loops/s" if record["loops_per_s"] else ""
+    print(f"{record['loops']} closed loops ({record['tasks_run']} of {record['tasks']} tasks "
+          f"run now, {record['elapsed_s']:.1f} s{rate}): tracked {record['tracked']}, inputs "
+          f"inside {record['inputs_inside']}, failed {record['failed']}")
+    for err in record["task_errors"]:
+        print(f"task {err['key']}: {err['error']}")
+    print(f"results: {out / 'results.parquet'}; summary: {record['summary']}")
+    return 0
+
+
 COMMANDS = {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify,
-            "bench": cmd_bench, "report": cmd_report, "tune": cmd_tune}
+            "bench": cmd_bench, "report": cmd_report, "tune": cmd_tune,
+            "campaign": cmd_campaign}
 
 
 def main(argv=None) -> int:

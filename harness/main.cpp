@@ -7,7 +7,7 @@
 //   nmpc_harness CONFIG     CONFIG: lines "key values...", keys below
 //   nmpc_harness --info     dimensions and workspace size
 //
-// Keys: mode closed_loop|replay|timing, dt, steps, substeps, x0, plant_params, disturbance,
+// Keys: mode closed_loop|batch|replay|timing, dt, steps, substeps, x0, plant_params, disturbance,
 //       params, weights (controller overrides), output (CSV path), trace (replay input),
 //       repeat (timing: closed loops to run; the output gets one line per update, in ns),
 //       solution 1 (closed loop: append the whole input sequence U of every sample),
@@ -15,6 +15,9 @@
 //       offsets FILE (rows: added to the true state before the controller sees it),
 //       reinit_at K... (samples at which init is called instead of update),
 //       seed, ops (fuzz: operations of the seeded random driver of fuzz_driver.hpp);
+//       mode batch: batch FILE (many closed loops, one per line: start, plant, disturbance,
+//       noise, sensor events; see parse_loop), output gets one line of metrics per loop,
+//       trajectory FILE (optional: the first loop's samples as the closed_loop CSV);
 //       mode gmres_check: the generated GMRES against Eigen on the solver's Newton systems.
 #include <Eigen/Dense>
 
@@ -24,7 +27,9 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <cstdint>
 #include <map>
+#include <memory>
 #include <sstream>
 #include <stdexcept>
 #include <string>
@@ -39,6 +44,7 @@ using adapter::NREF;
 using adapter::NU;
 using adapter::NX;
 using StateVec = Eigen::Matrix<double, NX, 1>;
+constexpr int NTRACK_SLOTS = adapter::NTRACK > 0 ? adapter::NTRACK : 1;
 
 struct Config {
     std::map<std::string, std::vector<std::string>> values;
@@ -166,39 +172,53 @@ void supply_reference(adapter::Controller &ctl, ReferenceSignal &supply, double 
     ctl.set_reference(P, Pdot);
 }
 
-// One closed loop: sample k at t = k * dt, the plant stepped between samples with the input
-// held; on_sample(k, t, x, u, status, ns) sees every sample (ns: wall time of the call).
-template <class OnSample>
-void run_loop(const Config &cfg, adapter::Controller &ctl, OnSample on_sample) {
-    const double dt = cfg.number("dt");
+// What varies between the closed loops of a batch: start, plant, disturbance, what the
+// controller sees on top of the true state, re-initializations.
+struct LoopSpec {
+    std::vector<double> x0, plant_params, disturbance;
+    std::vector<double> offsets;  // (steps + 1) * NX, or empty: exact measurements
+    std::vector<int> reinit;
+};
+
+LoopSpec loop_from_config(const Config &cfg) {
+    LoopSpec spec;
+    spec.x0 = cfg.numbers("x0", NX);
+    spec.plant_params = cfg.numbers("plant_params", adapter::NPARAM);
+    spec.disturbance = cfg.numbers("disturbance", adapter::NDIST);
     const int steps = static_cast<int>(cfg.number("steps"));
-    const std::vector<double> x0 = cfg.numbers("x0", NX);
-    Plant plant(cfg.numbers("plant_params", adapter::NPARAM),
-                cfg.numbers("disturbance", adapter::NDIST), dt,
-                static_cast<int>(cfg.number("substeps")));
-    configure(ctl, cfg);
-    ReferenceSignal supply;
-    StateVec x = Eigen::Map<const StateVec>(x0.data());
-    std::vector<double> offsets;
     if (cfg.has("offsets")) {
         std::ifstream in(cfg.text("offsets"));
         std::string word;  // strtod: nan and inf are valid offsets (fault injection)
-        while (in >> word) offsets.push_back(std::strtod(word.c_str(), nullptr));
-        if (offsets.size() != static_cast<std::size_t>((steps + 1) * NX))
+        while (in >> word) spec.offsets.push_back(std::strtod(word.c_str(), nullptr));
+        if (spec.offsets.size() != static_cast<std::size_t>((steps + 1) * NX))
             throw std::runtime_error("offsets: need (steps + 1) * nx values");
     }
-    std::vector<int> reinit;
     if (cfg.has("reinit_at"))
-        for (const std::string &w : cfg.values.at("reinit_at")) reinit.push_back(std::stoi(w));
+        for (const std::string &w : cfg.values.at("reinit_at")) spec.reinit.push_back(std::stoi(w));
+    return spec;
+}
+
+// One closed loop: sample k at t = k * dt, the plant stepped between samples with the input
+// held; on_sample(k, t, x, u, status, ns) sees every sample (ns: wall time of the call).
+template <class OnSample>
+void run_loop(const Config &cfg, const LoopSpec &spec, adapter::Controller &ctl,
+              OnSample on_sample) {
+    const double dt = cfg.number("dt");
+    const int steps = static_cast<int>(cfg.number("steps"));
+    Plant plant(spec.plant_params, spec.disturbance, dt, static_cast<int>(cfg.number("substeps")));
+    configure(ctl, cfg);
+    ReferenceSignal supply;
+    StateVec x = Eigen::Map<const StateVec>(spec.x0.data());
     double u[NU];
     for (int k = 0; k <= steps; ++k) {
         const double t = static_cast<double>(k) * dt;
         if (k > 0) x = plant.step(x, u);
         StateVec measured = x;
-        if (!offsets.empty())
-            for (int i = 0; i < NX; ++i) measured[i] += offsets[k * NX + i];
+        if (!spec.offsets.empty())
+            for (int i = 0; i < NX; ++i) measured[i] += spec.offsets[k * NX + i];
         supply_reference(ctl, supply, t);
-        const bool init = k == 0 || std::find(reinit.begin(), reinit.end(), k) != reinit.end();
+        const bool init = k == 0 ||
+                          std::find(spec.reinit.begin(), spec.reinit.end(), k) != spec.reinit.end();
         const auto start = std::chrono::steady_clock::now();
         const int status = init ? ctl.init(t, measured.data(), u)
                                 : ctl.update(t, measured.data(), u);
@@ -209,42 +229,233 @@ void run_loop(const Config &cfg, adapter::Controller &ctl, OnSample on_sample) {
     }
 }
 
+template <class OnSample>
+void run_loop(const Config &cfg, adapter::Controller &ctl, OnSample on_sample) {
+    run_loop(cfg, loop_from_config(cfg), ctl, on_sample);
+}
+
 FILE *open_output(const Config &cfg) {
     FILE *out = std::fopen(cfg.text("output").c_str(), "w");
     if (!out) throw std::runtime_error("cannot write " + cfg.text("output"));
     return out;
 }
 
-int closed_loop(const Config &cfg) {
-    static adapter::Controller ctl;  // static: the workspace may be large for a stack
-    ReferenceSignal record;
-    FILE *out = open_output(cfg);
-    std::fputs("t", out);
-    for (const char *name : adapter::STATE_NAMES) std::fprintf(out, ",%s", name);
-    for (const char *name : adapter::INPUT_NAMES) std::fprintf(out, ",%s", name);
-    for (const char *name : adapter::REF_NAMES) std::fprintf(out, ",ref_%s", name);
-    std::fputs(",status,residual", out);
-    const bool solution = cfg.has("solution") && cfg.number("solution") != 0.0;
-    std::vector<double> U(adapter::NSOL), Udot(adapter::NSOL);
-    if (solution)
-        for (int i = 0; i < adapter::NSOL; ++i) std::fprintf(out, ",U%d", i);
-    std::fputc('\n', out);
-    run_loop(cfg, ctl, [&](int, double t, const StateVec &x, const double *u, int status,
-                           long long) {
-        double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
-        record(&t, 1, ref, rate);
+// The closed-loop CSV: t, states, inputs, references (angles unwrapped), status, residual,
+// and with `solution` the input sequence U after every sample.
+class TrajectoryWriter {
+  public:
+    TrajectoryWriter(const std::string &path, bool solution) : solution_(solution) {
+        out_ = std::fopen(path.c_str(), "w");
+        if (!out_) throw std::runtime_error("cannot write " + path);
+        std::fputs("t", out_);
+        for (const char *name : adapter::STATE_NAMES) std::fprintf(out_, ",%s", name);
+        for (const char *name : adapter::INPUT_NAMES) std::fprintf(out_, ",%s", name);
+        for (const char *name : adapter::REF_NAMES) std::fprintf(out_, ",ref_%s", name);
+        std::fputs(",status,residual", out_);
+        if (solution_)
+            for (int i = 0; i < adapter::NSOL; ++i) std::fprintf(out_, ",U%d", i);
+        std::fputc('\n', out_);
+    }
+    ~TrajectoryWriter() { std::fclose(out_); }
+    TrajectoryWriter(const TrajectoryWriter &) = delete;
+    TrajectoryWriter &operator=(const TrajectoryWriter &) = delete;
+
+    void write(adapter::Controller &ctl, double t, const StateVec &x, const double *u,
+               const double *ref, int status) {
         std::vector<double> row{t};
         row.insert(row.end(), x.data(), x.data() + NX);
         row.insert(row.end(), u, u + NU);
         row.insert(row.end(), ref, ref + NREF);
         row.push_back(status);
         row.push_back(ctl.residual_norm());
-        if (solution) {
+        if (solution_) {
+            std::vector<double> U(adapter::NSOL), Udot(adapter::NSOL);
             ctl.get_solution(U.data(), Udot.data());
             row.insert(row.end(), U.begin(), U.end());
         }
-        write_row(out, row);
+        write_row(out_, row);
+    }
+
+  private:
+    FILE *out_;
+    bool solution_;
+};
+
+int closed_loop(const Config &cfg) {
+    static adapter::Controller ctl;  // static: the workspace may be large for a stack
+    ReferenceSignal record;
+    TrajectoryWriter out(cfg.text("output"), cfg.has("solution") && cfg.number("solution") != 0.0);
+    run_loop(cfg, ctl, [&](int, double t, const StateVec &x, const double *u, int status,
+                           long long) {
+        double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
+        record(&t, 1, ref, rate);
+        out.write(ctl, t, x, u, ref, status);
     });
+    return 0;
+}
+
+// ---- batch mode: many closed loops per call, one line of metrics each ---------------------
+
+// The measurement noise of the batch mode: splitmix64 and Box-Muller, one normal draw per
+// state and sample (codegen/campaign/noise.py is the same generator in Python).
+struct SplitMix64 {
+    std::uint64_t s;
+    std::uint64_t next() {
+        std::uint64_t z = (s += 0x9e3779b97f4a7c15ULL);
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+        return z ^ (z >> 31);
+    }
+    double uniform() { return std::ldexp(static_cast<double>(next() >> 11), -53); }  // [0, 1)
+    double normal() {
+        const double u1 = 1.0 - uniform(), u2 = uniform();
+        return std::sqrt(-2.0 * std::log(u1)) * std::cos(6.283185307179586 * u2);
+    }
+};
+
+// One line of the batch file: id, x0, plant parameters, disturbance, noise std per state,
+// noise seed, event count, then per event: first sample, length, kind (0: dropout, every
+// state NaN; 1: spike, every state + value), value.
+LoopSpec parse_loop(std::istringstream &words, int steps, std::string &id) {
+    auto read = [&](const char *what) {
+        std::string w;
+        if (!(words >> w)) throw std::runtime_error(std::string("batch: missing ") + what);
+        return std::strtod(w.c_str(), nullptr);
+    };
+    LoopSpec spec;
+    if (!(words >> id)) throw std::runtime_error("batch: empty line");
+    for (int i = 0; i < NX; ++i) spec.x0.push_back(read("x0"));
+    for (int i = 0; i < adapter::NPARAM; ++i) spec.plant_params.push_back(read("plant_params"));
+    for (int i = 0; i < adapter::NDIST; ++i) spec.disturbance.push_back(read("disturbance"));
+    double std_dev[NX];
+    bool noisy = false;
+    for (double &v : std_dev) {
+        v = read("noise std");
+        noisy = noisy || v != 0.0;
+    }
+    std::string seed_word;
+    if (!(words >> seed_word)) throw std::runtime_error("batch: missing seed");
+    SplitMix64 rng{std::stoull(seed_word)};
+    const int events = static_cast<int>(read("event count"));
+    if (noisy || events > 0) {
+        spec.offsets.assign(static_cast<std::size_t>((steps + 1) * NX), 0.0);
+        if (noisy)
+            for (int k = 0; k <= steps; ++k)
+                for (int i = 0; i < NX; ++i) spec.offsets[k * NX + i] = std_dev[i] * rng.normal();
+    }
+    for (int e = 0; e < events; ++e) {
+        const int first = static_cast<int>(read("event start"));
+        const int length = static_cast<int>(read("event length"));
+        const int kind = static_cast<int>(read("event kind"));
+        const double value = read("event value");
+        for (int k = std::max(first, 0); k < std::min(first + length, steps + 1); ++k)
+            for (int i = 0; i < NX; ++i) {
+                double &o = spec.offsets[k * NX + i];
+                o = kind == 0 ? std::nan("") : o + value;
+            }
+    }
+    return spec;
+}
+
+// numpy's float modulo (the sign of the divisor), for the angle wrap of codegen.check.metrics.
+double py_mod(double a, double b) {
+    double r = std::fmod(a, b);
+    if (r != 0.0 && ((r < 0.0) != (b < 0.0))) r += b;
+    return r;
+}
+
+// Closed-loop figures of one loop, accumulated sample by sample.
+struct LoopMetrics {
+    double sum[NTRACK_SLOTS] = {}, tail_sum[NTRACK_SLOTS] = {};
+    long count = 0, tail_count = 0, nonfinite_input = 0;
+    bool finite = true;
+    double max_violation = 0.0, min_margin = INFINITY, max_residual = 0.0, final_residual = 0.0;
+    long status_bits[16] = {};
+    long long ns = 0;
+
+    void add(double t, double since, const StateVec &x, const double *u, const double *ref,
+             int status, double residual, long long call_ns) {
+        const double pi = 3.141592653589793;
+        for (int j = 0; j < adapter::NTRACK; ++j) {
+            double e = x[adapter::TRACK_STATE[j]] - ref[adapter::TRACK_REF[j]];
+            if (adapter::TRACK_ANGLE[j]) e = pi - py_mod(pi - e, 2.0 * pi);
+            sum[j] += e * e;
+            if (t >= since - 1e-9) tail_sum[j] += e * e;
+        }
+        ++count;
+        if (t >= since - 1e-9) ++tail_count;
+        for (int i = 0; i < NX; ++i) finite = finite && std::isfinite(x[i]);
+        for (int j = 0; j < NU; ++j) {
+            const double lo = adapter::INPUT_LOWER[j], hi = adapter::INPUT_UPPER[j];
+            if (!std::isfinite(u[j])) {
+                ++nonfinite_input;
+                max_violation = INFINITY;
+                min_margin = -INFINITY;
+                continue;
+            }
+            max_violation = std::max({max_violation, lo - u[j], u[j] - hi});
+            min_margin = std::min(min_margin, std::min(u[j] - lo, hi - u[j]) / (hi - lo));
+        }
+        for (int b = 0; b < 16; ++b) status_bits[b] += (status >> b) & 1;
+        max_residual = std::isfinite(residual) ? std::max(max_residual, residual) : INFINITY;
+        final_residual = residual;
+        ns += call_ns;
+    }
+
+    static void header(FILE *out) {
+        std::fputs("id,finite,nonfinite_input", out);
+        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",mse%d", j);
+        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",mse_tail%d", j);
+        std::fputs(",max_input_violation,min_input_margin,max_residual,final_residual", out);
+        for (int b = 0; b < 16; ++b) std::fprintf(out, ",bit%d", b);
+        std::fputs(",ns\n", out);
+    }
+    void write(FILE *out, const std::string &id) const {
+        std::fprintf(out, "%s,%d,%ld", id.c_str(), finite ? 1 : 0, nonfinite_input);
+        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",%.17g", sum[j] / count);
+        for (int j = 0; j < adapter::NTRACK; ++j)
+            std::fprintf(out, ",%.17g", tail_count ? tail_sum[j] / tail_count : 0.0);
+        std::fprintf(out, ",%.17g,%.17g,%.17g,%.17g", max_violation, min_margin, max_residual,
+                     final_residual);
+        for (long n : status_bits) std::fprintf(out, ",%ld", n);
+        std::fprintf(out, ",%lld\n", ns);
+    }
+};
+
+// Mode batch: the closed loops of the file `batch` (one per line, parse_loop) with the
+// controller settings of the config; one line of LoopMetrics each in `output`, written as
+// each loop ends. With `trajectory FILE`, the first loop's samples go there too (replay).
+int batch(const Config &cfg) {
+    static adapter::Controller ctl;
+    std::ifstream in(cfg.text("batch"));
+    if (!in) throw std::runtime_error("cannot read batch " + cfg.text("batch"));
+    const int steps = static_cast<int>(cfg.number("steps"));
+    const double since = 0.75 * steps * cfg.number("dt");
+    FILE *out = open_output(cfg);
+    LoopMetrics::header(out);
+    std::string line;
+    bool first = true;
+    while (std::getline(in, line)) {
+        std::istringstream words(line);
+        std::string id;
+        if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+        const LoopSpec spec = parse_loop(words, steps, id);
+        std::unique_ptr<TrajectoryWriter> trajectory;
+        if (first && cfg.has("trajectory"))
+            trajectory = std::make_unique<TrajectoryWriter>(cfg.text("trajectory"), false);
+        first = false;
+        ReferenceSignal record;
+        LoopMetrics m;
+        run_loop(cfg, spec, ctl, [&](int k, double t, const StateVec &x, const double *u,
+                                     int status, long long ns) {
+            double ref[NREF > 0 ? NREF : 1], rate[NREF > 0 ? NREF : 1];
+            record(&t, 1, ref, rate);
+            m.add(t, since, x, u, ref, status, ctl.residual_norm(), k > 0 ? ns : 0);
+            if (trajectory) trajectory->write(ctl, t, x, u, ref, status);
+        });
+        m.write(out, id);
+        std::fflush(out);  // a crash later in the batch keeps the loops before it
+    }
     std::fclose(out);
     return 0;
 }
@@ -385,6 +596,7 @@ int main(int argc, char **argv) {
         const Config cfg(argv[1]);
         const std::string mode = cfg.text("mode");
         if (mode == "closed_loop") return closed_loop(cfg);
+        if (mode == "batch") return batch(cfg);
         if (mode == "replay") return replay(cfg);
         if (mode == "timing") return timing(cfg);
         if (mode == "residual_timing") return residual_timing(cfg);

@@ -179,6 +179,7 @@ def harness_support(family, problem, options, ocp, scenario) -> dict[str, str]:
     ctx = {**problem_context(problem, family),
            **family.harness_context(problem, options, ocp, scenario),
            "support_sizes": casadi_work_sizes(functions), "single_precision": False,
+           "tracking": problem.tracking,
            "family": family.name}
     env = environment(family.template_dir)
     files["harness_adapter.hpp"] = render(env, "harness_adapter.hpp.j2", ctx)
