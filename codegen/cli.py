@@ -807,25 +807,16 @@ def cmd_campaign(args) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output {out}: is a file; give a folder")
     if args.replay is not None:
-        from .check.closed_loop import Trajectory
         from .check.plot import plot_runs
-        from .problem import load_problem
         result = replay(args.problem, args.spec, out, args.replay, args.build_dir)
-        row = result["row"]
-        for key, value in row.items():
+        for key, value in result["row"].items():
             print(f"{key}: {value}")
         if result["identical"] is not None:
             print("identical to the campaign's row: " + ("yes" if result["identical"] else
                                                          "NO"))
-        problem = load_problem(args.problem)
-        data = np.loadtxt(result["csv"], delimiter=",", skiprows=1, ndmin=2)
-        nx, nu, nr = problem.nx, problem.nu, problem.nref
-        k = 1 + nx + nu + nr
-        traj = Trajectory(data[:, 0], data[:, 1:1 + nx], data[:, 1 + nx:1 + nx + nu],
-                          data[:, 1 + nx + nu:k], data[:, k].astype(np.int64), data[:, k + 1])
-        png = plot_runs(problem.replace(N=int(row.get("N", problem.N))), {f"loop {args.replay}":
-                                                                         traj},
-                        out / f"replay-{args.replay}.png", title=f"campaign loop {args.replay}")
+        png = plot_runs(result["problem"], {f"loop {args.replay}": result["trajectory"]},
+                        out / "replay" / f"{args.replay}.png",
+                        title=f"campaign loop {args.replay}")
         print(f"trajectory: {result['csv']}; plot: {png}")
         return 0 if result["identical"] in (None, True) else 1
     record = run_campaign(args.problem, args.spec, out, args.scheduler, args.workers,

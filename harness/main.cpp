@@ -17,7 +17,7 @@
 //       seed, ops (fuzz: operations of the seeded random driver of fuzz_driver.hpp);
 //       mode batch: batch FILE (many closed loops, one per line: start, plant, disturbance,
 //       noise, sensor events; see parse_loop), output gets one line of metrics per loop,
-//       trajectory FILE (optional: the first loop's samples as the closed_loop CSV);
+//       trajectories DIR (optional: every loop's samples as DIR/ID.csv, the closed_loop CSV);
 //       mode gmres_check: the generated GMRES against Eigen on the solver's Newton systems.
 #include <Eigen/Dense>
 
@@ -424,7 +424,7 @@ struct LoopMetrics {
 
 // Mode batch: the closed loops of the file `batch` (one per line, parse_loop) with the
 // controller settings of the config; one line of LoopMetrics each in `output`, written as
-// each loop ends. With `trajectory FILE`, the first loop's samples go there too (replay).
+// each loop ends. With `trajectories DIR`, every loop's samples go to DIR/ID.csv too.
 int batch(const Config &cfg) {
     static adapter::Controller ctl;
     std::ifstream in(cfg.text("batch"));
@@ -434,16 +434,15 @@ int batch(const Config &cfg) {
     FILE *out = open_output(cfg);
     LoopMetrics::header(out);
     std::string line;
-    bool first = true;
     while (std::getline(in, line)) {
         std::istringstream words(line);
         std::string id;
         if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
         const LoopSpec spec = parse_loop(words, steps, id);
         std::unique_ptr<TrajectoryWriter> trajectory;
-        if (first && cfg.has("trajectory"))
-            trajectory = std::make_unique<TrajectoryWriter>(cfg.text("trajectory"), false);
-        first = false;
+        if (cfg.has("trajectories"))
+            trajectory = std::make_unique<TrajectoryWriter>(
+                cfg.text("trajectories") + "/" + id + ".csv", false);
         ReferenceSignal record;
         LoopMetrics m;
         run_loop(cfg, spec, ctl, [&](int k, double t, const StateVec &x, const double *u,

@@ -188,7 +188,7 @@ def test_smoke_campaign_and_replay_of_a_row(tmp_path, build_root):
     again = cli("campaign", FALCON, smoke, "-o", out, "--replay", worst["loop"],
                 build_root=build_root)
     assert "identical to the campaign's row: yes" in again.stdout
-    assert (out / f"replay-{worst['loop']}.png").is_file()
+    assert (out / "replay" / f"{worst['loop']}.png").is_file()
 
 
 def test_cluster_path_with_a_separately_started_scheduler_and_worker(small, tmp_path,

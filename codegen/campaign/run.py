@@ -38,6 +38,7 @@ class Plan:
     spec: Spec
     bundle: dict
     tasks: list[Task]
+    problem: object = None
 
 
 def plan(problem_file: str | Path, spec_file: str | Path) -> Plan:
@@ -45,12 +46,14 @@ def plan(problem_file: str | Path, spec_file: str | Path) -> Plan:
     problem = load_problem(problem_file)
     spec = load_spec(spec_file, problem)
     b = bundle(problem_file)
-    return Plan(Path(problem_file), spec, b, expand(problem, spec, b["digest"] + code_identity()))
+    return Plan(Path(problem_file), spec, b, expand(problem, spec, b["digest"] + code_identity()),
+                problem)
 
 
-def replay_command(p: Plan, out: Path, loop: int) -> str:
-    return (f"nmpc-codegen campaign {p.problem_file} {p.spec.path} -o {out} "
-            f"--replay {loop}")
+def replay_command(p: Plan, out: Path, loop: int | None) -> str:
+    """The command that replays `loop` alone (None: that runs the campaign)."""
+    return (f"nmpc-codegen campaign {p.problem_file} {p.spec.path} -o {out}"
+            + (f" --replay {loop}" if loop is not None else ""))
 
 
 class _Progress:
@@ -173,16 +176,16 @@ def find_loop(p: Plan, loop: int):
 
 
 def replay(problem_file, spec_file, out, loop: int, root: str | None = None) -> dict:
-    """Run one loop of the campaign alone (here, not on Dask); its row, its trajectory CSV
-    and plot, and whether the row is identical to the campaign's."""
+    """Run one loop of the campaign alone (here, not on Dask); its row, its trajectory
+    (DIR/replay/LOOP.csv; `trajectory`) and whether the row is identical to the campaign's."""
     import pyarrow.parquet as pq
     out = Path(out)
     p = plan(problem_file, spec_file)
     task, lp = find_loop(p, loop)
     out.mkdir(parents=True, exist_ok=True)
-    csv = out / f"replay-{loop}.csv"
+    csv = out / "replay" / f"{loop}.csv"
     payload = {**task.payload(), "loops": [vars(lp)]}
-    result = run_task(p.bundle, payload, root, trajectory=str(csv))
+    result = run_task(p.bundle, payload, root, trajectories=out / "replay")
     row = result["rows"][0]
     columns = _columns(p)
     if columns is not None:
@@ -196,7 +199,10 @@ def replay(problem_file, spec_file, out, loop: int, root: str | None = None) -> 
     identical = None
     if stored is not None:
         identical = all(_same(stored.get(k), v) for k, v in row.items())
-    return {"row": row, "csv": csv, "identical": identical}
+    from .worker import read_trajectory
+    return {"row": row, "csv": csv, "identical": identical,
+            "trajectory": read_trajectory(p.problem.replace(N=task.build["N"]), csv),
+            "problem": p.problem.replace(N=task.build["N"])}
 
 
 def _same(a, b) -> bool:

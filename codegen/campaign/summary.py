@@ -20,6 +20,13 @@ def _load_parts(p, out: Path):
     return joined.sort_by("loop")
 
 
+def _varied(rows, columns) -> list[str]:
+    """The drawn axes that take more than one value."""
+    cols = [c for c in columns if c.split(".")[0] in ("plant", "disturbance", "start", "noise")
+            and "." in c or c in ("dropout", "spike")]
+    return [c for c in cols if len({r.get(c) for r in rows}) > 1]
+
+
 def _quantiles(values) -> str:
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if v.size == 0:
@@ -53,6 +60,7 @@ def write_results(p, out: Path, elapsed: float, ran: int, task_errors: list,
     (out / "summary.json").write_text(json.dumps(record, indent=1) + "\n")
 
     lines = [f"# Campaign: {problem_name}, {p.spec.path.name}", "",
+             f"Produced by `{command_of(None)}`.", "",
              f"{len(rows)} closed loops in {len(p.tasks)} tasks (the generated C by the "
              "harness, batch mode). Tracked: finite states and no DIVERGED, RECOVERED or "
              "NOT_INITIALIZED sample; inputs inside: strictly inside their bounds at every "
@@ -63,8 +71,13 @@ def write_results(p, out: Path, elapsed: float, ran: int, task_errors: list,
     groups: dict = {}
     for r in rows:
         groups.setdefault(tuple(r.get(c) for c in grid_cols), []).append(r)
+    judged = set(p.problem.judged_outputs) if p.problem is not None else None
+
+    def label(c):
+        return c + (" (not judged)" if judged is not None and c[4:] not in judged else "")
+
     head = grid_cols + ["loops", "tracked", "inputs inside", "failed"] + \
-        [f"{c} median / p95 / max" for c in mse_cols]
+        [f"{label(c)} median / p95 / max" for c in mse_cols]
     body = []
     for values, group in groups.items():
         body.append([*map(str, values), str(len(group)), str(sum(r["tracked"] for r in group)),
@@ -75,11 +88,9 @@ def write_results(p, out: Path, elapsed: float, ran: int, task_errors: list,
     if mse_cols:
         key = mse_cols[0]
         ranked = sorted((r for r in rows if not r["failed"]), key=lambda r: -(r.get(key) or 0))
-        axis_cols = [c for c in results.column_names if "." in c and c.split(".")[0] in
-                     ("plant", "disturbance", "start", "noise")] + \
-            [c for c in ("dropout", "spike") if c in results.column_names]
+        axis_cols = _varied(rows, results.column_names)
         lines += [f"Worst loops by {key}:", "", *table(
-            ["loop", *mse_cols, "tracked", *axis_cols, "replay"],
+            ["loop", *map(label, mse_cols), "tracked", *axis_cols, "replay"],
             [[str(r["loop"]), *[fmt(r[c]) for c in mse_cols], str(r["tracked"]),
               *[fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in axis_cols],
               f"`{command_of(r['loop'])}`"] for r in ranked[:5]]), ""]
@@ -120,9 +131,7 @@ def _plots(rows, mse_cols, columns, folder: Path) -> list[Path]:
     written.append(folder / "mse_histograms.png")
     fig.savefig(written[-1], dpi=90)
     plt.close(fig)
-    axis_cols = [c for c in columns if "." in c and c.split(".")[0] in
-                 ("plant", "disturbance", "start", "noise") or c in ("dropout", "spike")]
-    axis_cols = [c for c in axis_cols if len({r.get(c) for r in ok}) > 1]
+    axis_cols = _varied(ok, columns)
     if axis_cols:
         n = len(axis_cols)
         cols = min(n, 4)
@@ -130,7 +139,7 @@ def _plots(rows, mse_cols, columns, folder: Path) -> list[Path]:
                                  3 * ((n + cols - 1) // cols)), squeeze=False)
         y = np.array([r[mse_cols[0]] for r in ok], dtype=float)
         for ax, col in zip(axes.ravel(), axis_cols):
-            ax.scatter([r[col] for r in ok], y, s=4)
+            ax.scatter([r[col] for r in ok], y, s=2, rasterized=True)
             ax.set_yscale("log")
             ax.set_xlabel(col)
             ax.set_ylabel(mse_cols[0])
@@ -138,6 +147,6 @@ def _plots(rows, mse_cols, columns, folder: Path) -> list[Path]:
             ax.set_visible(False)
         fig.tight_layout()
         written.append(folder / "mse_against_axes.png")
-        fig.savefig(written[-1], dpi=90)
+        fig.savefig(written[-1], dpi=60)
         plt.close(fig)
     return written

@@ -122,16 +122,24 @@ def failed_row(loop: dict, error: str) -> dict:
 
 
 def run_task(problem_bundle: dict, task: dict, root: str | None = None,
-             trajectory: str | None = None) -> dict:
+             trajectories: str | None = None) -> dict:
     """Run one task; never raises for a loop's failure (a crash, a timeout, a non-finite
     state): the loop's row says failed and why. Returns rows, the time split and who ran it."""
-    from .. import emit
     from ..check.verify import cache_dir
     t0 = time.perf_counter()
     root = Path(root) if root else cache_dir()
     h = _harness(problem_bundle, task["build"], root)
-    problem = h.generated.problem
     t_build = time.perf_counter() - t0
+    result = run_loops(h, task, trajectories)
+    result["time"]["build"] = t_build
+    return result
+
+
+def run_loops(h, task: dict, trajectories: str | Path | None = None) -> dict:
+    """The loops of `task` by the compiled harness `h` (check.harness.Harness), batch mode;
+    with `trajectories`, every loop's samples as trajectories/LOOP.csv too (read_trajectory)."""
+    from .. import emit
+    problem = h.generated.problem
     loops = {lp["loop"]: lp for lp in task["loops"]}
     pending = list(task["loops"])
     rows, harness_s, io_s, update_ns = [], 0.0, 0.0, 0
@@ -143,8 +151,9 @@ def run_task(problem_bundle: dict, task: dict, root: str | None = None,
             config = {"mode": "batch", "dt": emit.c_double(problem.sample_time),
                       "steps": int(round(task["duration"] / problem.sample_time)),
                       "substeps": 10, "batch": work / "batch.txt", "output": work / "out.csv"}
-            if trajectory:
-                config["trajectory"] = trajectory
+            if trajectories:
+                Path(trajectories).mkdir(parents=True, exist_ok=True)
+                config["trajectories"] = Path(trajectories).resolve()
             h._write_config(config, work / "batch.cfg")
             io_s += time.perf_counter() - t1
             t2 = time.perf_counter()
@@ -172,9 +181,15 @@ def run_task(problem_bundle: dict, task: dict, root: str | None = None,
                 break
             rows.append(failed_row(pending[0], error))  # the loop that crashed; go on
             pending = pending[1:]
-    return {"key": task["key"], "rows": rows, "worker": f"{os.uname().nodename}:{os.getpid()}",
-            "time": {"build": t_build, "harness": harness_s, "io": io_s,
-                     "updates": update_ns * 1e-9}}
+    return {"key": task.get("key", ""), "rows": rows,
+            "worker": f"{os.uname().nodename}:{os.getpid()}",
+            "time": {"build": 0.0, "harness": harness_s, "io": io_s, "updates": update_ns * 1e-9}}
+
+
+def read_trajectory(problem, path: Path):
+    """A loop's samples (harness CSV) as a check.closed_loop.Trajectory."""
+    from ..check.harness import Harness
+    return Harness.parse_closed_loop(problem, Path(path))
 
 
 def _line(loop: dict) -> str:

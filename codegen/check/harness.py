@@ -88,6 +88,11 @@ class Harness:
             extra["offsets"] = path
         self._run({"mode": "closed_loop", **self._settings(settings, params, weights),
                    "solution": int(record_solution), "output": out, **extra}, work)
+        return self.parse_closed_loop(pr, out, record_solution)
+
+    @staticmethod
+    def parse_closed_loop(pr, out: Path, record_solution: bool = False) -> Trajectory:
+        """The closed-loop CSV of the harness (main.cpp TrajectoryWriter) as a Trajectory."""
         data = np.loadtxt(out, delimiter=",", skiprows=1, ndmin=2)
         nx, nu, nr = pr.nx, pr.nu, pr.nref
         k = 1 + nx + nu + nr

@@ -378,10 +378,13 @@ def robustness_table(problem: Problem, scenarios: list[str], horizons: list[int]
                      choice: BuildChoice = BuildChoice(), scales=(0.7, 1.3),
                      disturbance: dict | None = None, noise=()) -> str:
     """The generated C in closed loop under plant mismatch (every parameter scaled, plus a
-    constant disturbance), measurement noise and sensor faults, against its nominal run."""
-    from ..check.closed_loop import RunSettings, measurement_noise, sensor_faults
-    from ..check.metrics import tracking_mse
-    from ..check.verify import generated_for, run_c, run_summary
+    constant disturbance), measurement noise and sensor faults, against its nominal run: per
+    case one batch of closed loops of the campaign machinery (codegen.campaign)."""
+    from ..campaign.spec import Loop
+    from ..campaign.worker import run_loops
+    from ..check.closed_loop import RunSettings
+    from ..check.harness import build_harness
+    from ..check.verify import generated_for
 
     labels = problem.judged_outputs
     names = [p.name for p in problem.parameter_specs]
@@ -389,40 +392,43 @@ def robustness_table(problem: Problem, scenarios: list[str], horizons: list[int]
     conditions = [(f"plant x{s:g}" + (" + w" if disturbance else ""),
                    {"plant_overrides": {n: problem.default_parameters()[k] * s
                                         for k, n in enumerate(names)},
-                    "disturbance": disturbance}, None) for s in scales]
+                    "disturbance": disturbance}) for s in scales]
     if noise:
-        conditions.append(("noise", {}, lambda pr, st: measurement_noise(pr, st, noise, seed=3)))
-    conditions.append(("faults", {}, sensor_faults))
+        conditions.append(("noise", {}))
+    conditions.append(("faults", {}))
     cases = [(sc, N) for sc in scenarios for N in horizons]
-    rows, tally = [], {name: [0, 0] for name, *_ in conditions}  # tracked, inputs inside
+    rows, tally = [], {name: [0, 0] for name, _ in conditions}  # tracked, inputs inside
     for k, (sc, N) in enumerate(cases):
         pr = problem.replace(N=N)
         gen = generated_for(pr, sc, choice.preset, root, choice.solver,
                             single_precision=choice.single_precision, **choice.overrides())
         nominal_settings = RunSettings.from_scenario(pr, gen.scenario)
-        nominal_run = run_c(gen, nominal_settings, root)
-        nominal = run_summary(pr, nominal_run)
-        tail = 0.75 * nominal_settings.duration
-        cells = [fmt(nominal["mse"][lab]) for lab in labels]
-        nominal_tail = tracking_mse(pr, nominal_run, since=tail)
-        for name, kwargs, offsets in conditions:
-            settings = RunSettings.from_scenario(pr, gen.scenario, **kwargs)
-            if offsets is not None:
-                settings.measurement_offsets = offsets(pr, settings)
-            run = run_c(gen, settings, root)
-            s = run_summary(pr, run)
-            inside = all(np.all(np.isfinite(run.u[:, j])) and np.all(run.u[:, j] > inp.lower)
-                         and np.all(run.u[:, j] < inp.upper)
-                         for j, inp in enumerate(pr.input_specs))
+        steps = nominal_settings.steps(pr.sample_time)
+        loops = []
+        for j, (name, kwargs) in enumerate([("nominal", {}), *conditions]):
+            st = RunSettings.from_scenario(pr, gen.scenario, **kwargs)
+            std = np.broadcast_to(np.asarray(noise, dtype=float), (pr.nx,)) \
+                if name == "noise" else np.zeros(pr.nx)
+            events = [[steps // 4, 3, 0, 0.0], [steps // 2, 3, 1, 1e6]] if name == "faults" \
+                else []
+            loops.append(Loop(j, {}, st.x0.tolist(), st.plant_parameters.tolist(),
+                              st.disturbance.tolist(), std.tolist(), 3, events))
+        result = run_loops(build_harness(gen, root), {
+            "duration": nominal_settings.duration, "timeout": 3600.0,
+            "loops": [vars(lp) for lp in loops]})
+        nominal, *measured = result["rows"]
+        cells = [fmt(nominal[f"mse.{lab}"]) for lab in labels]
+        for (name, _), r in zip(conditions, measured):
+            inside = r["inputs_inside"]
             if name == "faults":  # the monitor fires by design: judge the last quarter
-                late = tracking_mse(pr, run, since=tail)
-                ok = all(late[lab] <= 2 * nominal_tail[lab] + 1e-4 for lab in labels)
+                ok = all(r[f"mse_tail.{lab}"] <= 2 * nominal[f"mse_tail.{lab}"] + 1e-4
+                         for lab in labels)
                 text = ("re-tracked" if ok else "**not re-tracked**") + (
-                    f" ({s['status_counts']['fallback']} fallback, "
-                    f"{s['status_counts']['recovered']} re-init)")
+                    f" ({r['status.fallback']} fallback, {r['status.recovered']} re-init)")
             else:
-                ok = s["tracked"]
-                ratio = max(s["mse"][lab] / max(nominal["mse"][lab], 1e-12) for lab in labels)
+                ok = r["tracked"]
+                ratio = max(r[f"mse.{lab}"] / max(nominal[f"mse.{lab}"], 1e-12)
+                            for lab in labels)
                 text = f"{fmt(ratio)}" if ok else f"**{fmt(ratio)} (lost)**"
             tally[name][0] += ok
             tally[name][1] += inside
@@ -430,14 +436,15 @@ def robustness_table(problem: Problem, scenarios: list[str], horizons: list[int]
         rows.append([sc, str(N), *cells])
         if progress:
             progress(k + 1, len(cases))
-    cond_names = [name for name, *_ in conditions]
+    cond_names = [name for name, _ in conditions]
     w = ", ".join(f"{k} = {v:g}" for k, v in disturbance.items()) or "none"
     lines = preamble(
         f"Closed-loop robustness: {problem.name} ({choice.label()})", command,
         "The generated C in closed loop by the harness, from each scenario's x0, the model "
         "unchanged. *plant xs*: every plant parameter (" + ", ".join(names or ["none"])
         + f") multiplied by s, and the constant disturbance {w}. *noise*: Gaussian "
-        f"measurement noise, std {list(map(float, noise))} per state, seed 3. Cells: the "
+        f"measurement noise, std {list(map(float, noise))} per state, seed 3 (the campaign "
+        "generator, codegen/campaign/noise.py). Cells: the "
         "largest MSE ratio to the nominal run over " + " and ".join(labels) + "; *(lost)*: "
         "the residual monitor fired. *faults*: a 3-sample sensor dropout (every state NaN) at "
         "a quarter of the run and a 3-sample spike (every state + 1e6) at half of it; "

@@ -6,7 +6,8 @@ The candidates (the family's `tune_candidates`) are ranked by their cost per upd
 instructions where valgrind is installed, else the operation count of the generated model
 functions times their calls per update (the family's `calls_per_update`). They are tried from
 the cheapest up; the first that passes every case is chosen (a candidate stops at its first
-failing case). Everything is deterministic: the same problem, seed and candidates give the
+failing case). A candidate's C closed loops run as one harness batch per scenario, the
+campaign machinery (codegen.campaign.worker.run_loops). Everything is deterministic: the same problem, seed and candidates give the
 same table and the same choice."""
 
 from __future__ import annotations
@@ -89,8 +90,13 @@ def tune(problem: Problem, root: Path, solver: str | None = None, scenarios=None
     total = len(ranked) * len(cases)
     for k, c in enumerate(ranked):
         c.evaluated = True
+        runs = {}  # the candidate's C closed loops, one batch per scenario
+        for sc in dict.fromkeys(case.scenario for case in cases):
+            mine = [case for case in cases if case.scenario == sc]
+            runs.update(zip(map(id, mine), vehicles.c_runs(mine, build(c, sc), root)))
         for case in list(cases):
-            result = vehicles.evaluate(case, build(c, case.scenario), root, oracles)
+            result = vehicles.evaluate(case, build(c, case.scenario), root, oracles,
+                                       runs[id(case)])
             c.tried += 1
             c.passed += bool(result["passed"])
             c.worst = max(c.worst, result["worst_ratio"])

@@ -104,13 +104,41 @@ class Oracles:
         return value
 
 
-def evaluate(case: Case, generated, root: Path, oracles: Oracles) -> dict:
-    """The C closed loop of one case against the oracle's."""
+def c_runs(case_list: list, generated, root: Path) -> list:
+    """The C closed loops of cases of one build, in one harness batch (the campaign
+    machinery: codegen.campaign.worker.run_loops), as Trajectories."""
+    import tempfile
+
+    from ..campaign.spec import Loop
+    from ..campaign.worker import read_trajectory, run_loops
     from ..check.closed_loop import RunSettings
-    from ..check.verify import run_c, run_summary
+    from ..check.harness import build_harness
+    from ..errors import BuildError
+    pr = generated.problem
+    loops, duration = [], None
+    for j, case in enumerate(case_list):
+        st = RunSettings.from_scenario(pr, pr.scenario(case.scenario), x0=case.x0)
+        if duration not in (None, st.duration):
+            raise ValueError("c_runs: cases of one duration")
+        duration = st.duration
+        loops.append(vars(Loop(j, {}, st.x0.tolist(), st.plant_parameters.tolist(),
+                               st.disturbance.tolist(), [0.0] * pr.nx, 0, [])))
+    with tempfile.TemporaryDirectory(prefix="nmpc-cases-") as tmp:
+        result = run_loops(build_harness(generated, root),
+                           {"duration": duration, "timeout": 3600.0, "loops": loops}, tmp)
+        bad = [r["error"] for r in result["rows"] if r["failed"] and "harness" in r["error"]]
+        if bad or len(result["rows"]) != len(loops):
+            raise BuildError(f"harness batch failed: {bad[0] if bad else 'loops missing'}")
+        return [read_trajectory(pr, Path(tmp) / f"{j}.csv") for j in range(len(loops))]
+
+
+def evaluate(case: Case, generated, root: Path, oracles: Oracles, run=None) -> dict:
+    """The C closed loop of one case (`run`, else run now) against the oracle's."""
+    from ..check.closed_loop import RunSettings
+    from ..check.verify import run_summary
     pr = generated.problem
     settings = RunSettings.from_scenario(pr, pr.scenario(case.scenario), x0=case.x0)
-    run = run_c(generated, settings, root)
+    run = run if run is not None else c_runs([case], generated, root)[0]
     summary = run_summary(pr, run)
     oracle_run = oracles.run(generated, settings)
     oracle = oracle_run["mse"]
@@ -151,10 +179,16 @@ def instructions(generated, root: Path) -> float | None:
 
 def run_cases(problem: Problem, generated_for_scenario, root: Path, oracles: Oracles,
               case_list, progress=None, done: list | None = None, total: int | None = None):
-    """Evaluate every case with the build of its scenario (generated_for_scenario(sc))."""
+    """Evaluate every case with the build of its scenario (generated_for_scenario(sc)); the C
+    closed loops of a scenario run as one batch."""
     done = done if done is not None else [0]
+    runs = {}
+    for sc in dict.fromkeys(c.scenario for c in case_list):
+        mine = [c for c in case_list if c.scenario == sc]
+        runs.update(zip(map(id, mine), c_runs(mine, generated_for_scenario(sc), root)))
     for case in case_list:
-        case.result = evaluate(case, generated_for_scenario(case.scenario), root, oracles)
+        case.result = evaluate(case, generated_for_scenario(case.scenario), root, oracles,
+                               runs[id(case)])
         done[0] += 1
         if progress:
             progress(done[0], total or len(case_list))
