@@ -26,7 +26,7 @@ from codegen.check.harness import build_harness  # noqa: E402
 from codegen.check.verify import cache_dir, generated_for, run_c  # noqa: E402
 from codegen.problem import load_problem  # noqa: E402
 from codegen.studies.bench import wall_times_us  # noqa: E402
-from codegen.studies.markdown import preamble, table  # noqa: E402
+from codegen.markdown import preamble, table  # noqa: E402
 
 CASES = [("falcon_cgmres", "circle"), ("unicycle_cgmres", "eight")]
 

@@ -61,7 +61,7 @@ def main() -> None:
     per_loop = serial(p, args.serial, root)
     rows = [["serial Python loop (one harness process per loop)", "1",
              f"{1 / per_loop:.1f}", f"{per_loop * total:.0f} (extrapolated from "
-             f"{args.serial})", "-", "-", "-", "-"]]
+             f"{args.serial} loops)", "-", "-", "-", "-"]]
     t0 = time.perf_counter()
     plan(args.problem, args.spec)
     print(f"expansion of the spec: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -73,11 +73,16 @@ def main() -> None:
         wall = time.perf_counter() - t0
         s = rec["time_split_s"]
         busy = s["build"] + s["harness"] + s["io"]
-        rows.append([f"campaign, LocalCluster of {w}", str(w), f"{total / wall:.1f}",
-                     f"{wall:.0f}", f"{s['updates']:.0f}", f"{s['harness'] - s['updates']:.0f}",
-                     f"{s['io'] + s['build']:.1f}", f"{max(w * wall - busy, 0):.0f}"])
+        tasks = rec["elapsed_s"]
+        rows.append([f"campaign, LocalCluster of {w}", str(w),
+                     f"{total / tasks:.1f} ({total / wall:.1f})",
+                     f"{tasks:.0f} ({wall:.0f})", f"{s['updates']:.0f}",
+                     f"{s['harness'] - s['updates']:.0f}", f"{s['io'] + s['build']:.1f}",
+                     f"{max(w * tasks - busy, 0):.0f}"])
         print(json.dumps({"workers": w, "wall_s": wall, **rec["time_split_s"],
                           "tracked": rec["tracked"], "failed": rec["failed"]}), file=sys.stderr)
+    print("loops / s and wall: while the tasks run (in parentheses: the whole command, with "
+          "the expansion of the spec, the cluster's start, the Parquet join and the plots)")
     head = ["run", "workers", "loops / s", f"wall s for {total} loops",
             "solver updates s", "rest of the harness s (plant, I/O, start)",
             "task I/O + build s", "scheduling and idle worker s"]

@@ -638,7 +638,7 @@ def _command_line(kind: str, args) -> str:
 def cmd_bench(args) -> int:
     from .check.verify import generated_for, run_c
     from .studies import bench
-    from .studies.markdown import machine
+    from .markdown import machine
     _output_file(args.output, "-o/--output")
     problem = _load(args)
     family = _family(args, problem)

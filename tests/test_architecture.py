@@ -21,9 +21,9 @@ from conftest import ROOT
 
 PACKAGE = ROOT / "codegen"
 # The pipeline: a module may import from its own stage and the stages before it.
-STAGES = ["foundation", "problem", "derive", "solvers", "emit", "build", "check", "studies",
-          "cli"]
-FOUNDATION = {"__init__", "errors", "paths", "status", "vec"}
+STAGES = ["foundation", "problem", "derive", "solvers", "emit", "build", "check", "campaign",
+          "studies", "cli"]
+FOUNDATION = {"__init__", "errors", "markdown", "paths", "status", "vec"}
 
 
 def _stage(module: str) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..studies.markdown import fmt, table
+from ..markdown import fmt, table
 
 
 def _load_parts(p, out: Path):
@@ -132,20 +132,20 @@ def _plots(rows, mse_cols, columns, folder: Path) -> list[Path]:
     fig.savefig(written[-1], dpi=90)
     plt.close(fig)
     axis_cols = _varied(ok, columns)
-    if axis_cols:
-        n = len(axis_cols)
+    if axis_cols:  # log10 values on linear axes, spacing by hand: tight_layout over many
+        n = len(axis_cols)  # log-scaled panels costs seconds
         cols = min(n, 4)
-        fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4 * cols,
-                                 3 * ((n + cols - 1) // cols)), squeeze=False)
-        y = np.array([r[mse_cols[0]] for r in ok], dtype=float)
+        rows_ = (n + cols - 1) // cols
+        fig, axes = plt.subplots(rows_, cols, figsize=(4 * cols, 2.6 * rows_), squeeze=False)
+        y = np.log10(np.maximum(np.array([r[mse_cols[0]] for r in ok], dtype=float), 1e-300))
         for ax, col in zip(axes.ravel(), axis_cols):
             ax.scatter([r[col] for r in ok], y, s=2, rasterized=True)
-            ax.set_yscale("log")
             ax.set_xlabel(col)
-            ax.set_ylabel(mse_cols[0])
+            ax.set_ylabel(f"log10 {mse_cols[0]}")
         for ax in axes.ravel()[n:]:
             ax.set_visible(False)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.06, right=0.98, top=0.98, bottom=0.06, hspace=0.55,
+                            wspace=0.3)
         written.append(folder / "mse_against_axes.png")
         fig.savefig(written[-1], dpi=60)
         plt.close(fig)

@@ -21,7 +21,7 @@ import numpy as np
 from ..check.closed_loop import RunSettings
 from ..check.harness import Harness
 from ..errors import BuildError
-from .markdown import table
+from ..markdown import table
 
 
 def valgrind_available() -> bool:

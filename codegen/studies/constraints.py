@@ -5,7 +5,7 @@ soft constraint active, instructions per update."""
 
 from __future__ import annotations
 
-from .markdown import fmt, preamble, table
+from ..markdown import fmt, preamble, table
 from .vehicles import Oracles, cases, evaluate, instructions
 
 

@@ -11,8 +11,8 @@ import numpy as np
 from .. import __version__
 from ..check.verify import verify
 from ..problem import Problem
-from .markdown import fmt as _fmt
-from .markdown import machine
+from ..markdown import fmt as _fmt
+from ..markdown import machine
 
 
 # Dissertation Table 6.5 (MSE over the first 20 s with the plant 30 % off and w = [20, 20, 0])

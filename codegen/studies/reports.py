@@ -13,7 +13,7 @@ import numpy as np
 
 from ..check.verify import verify
 from ..problem import Problem
-from .markdown import fmt, preamble, table
+from ..markdown import fmt, preamble, table
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 from ..problem import Problem
 from ..solvers.settings import SolverSettings
 from . import vehicles
-from .markdown import fmt, table
+from ..markdown import fmt, table
 
 
 @dataclass

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..problem import Problem
 from ..status import DIVERGED, RECOVERED, SOFT_ACTIVE
-from .markdown import fmt, preamble, table
+from ..markdown import fmt, preamble, table
 
 RATIO = 1.25
 SLACK = 1e-9

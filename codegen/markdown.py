@@ -7,7 +7,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-from .. import __version__
+from . import __version__
 
 
 def fmt(v: float) -> str:
