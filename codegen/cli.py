@@ -806,6 +806,9 @@ def cmd_campaign(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output {out}: is a file; give a folder")
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("--workers: sets the size of the LocalCluster; with --scheduler the "
+                         "cluster has its own workers")
     if args.replay is not None:
         from .check.plot import plot_runs
         result = replay(args.problem, args.spec, out, args.replay, args.build_dir)

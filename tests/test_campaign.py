@@ -91,6 +91,8 @@ def test_expansion_is_deterministic_and_seeded(small, tmp_path):
     ("[grid]\nprecision = [\"half\"]\n", "use \"double\" or \"float\""),
     ("[start]\nunits = \"metres\"\n", "[start] units"),
     ("loops = [\n", "not valid TOML"),
+    ("[grid]\npreset = [\"fastest\"]\n", "unknown preset 'fastest'"),
+    ("[campaign]\nmetrics = [\"mse.Z\"]\n", "'mse.Z' is not a metric"),
 ])
 def test_malformed_specs_are_refused_by_name(falcon, tmp_path, text, message):
     with pytest.raises(Exception) as info:
@@ -224,3 +226,10 @@ def test_cluster_path_with_a_separately_started_scheduler_and_worker(small, tmp_
     assert local["failed"] == 0
     assert pq.read_table(tmp_path / "cluster" / "results.parquet").equals(
         pq.read_table(tmp_path / "local" / "results.parquet"))
+
+
+@pytest.mark.fast
+def test_workers_and_scheduler_are_exclusive(small, tmp_path):
+    proc = cli("campaign", FALCON, small, "-o", tmp_path / "x", "--workers", "2",
+               "--scheduler", "tcp://127.0.0.1:1", check=False)
+    assert proc.returncode == 2 and "--workers" in proc.stderr

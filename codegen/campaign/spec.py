@@ -110,7 +110,8 @@ def _axis(column: str, value, where: str, numeric: bool = True) -> Axis:
         args = [_number(a, f"{where} {kind}") for a in args]
     if kind in ("uniform", "normal"):
         if len(args) != 2:
-            raise UsageError(f"{where}: {kind} needs two numbers [{'a, b' if kind == 'uniform' else 'mean, std'}], got {args}")
+            form = "a, b" if kind == "uniform" else "mean, std"
+            raise UsageError(f"{where}: {kind} needs two numbers [{form}], got {args}")
         if kind == "uniform" and args[0] > args[1]:
             raise UsageError(f"{where}: uniform [{args[0]}, {args[1]}]: lower above upper")
         if kind == "normal" and args[1] < 0:
@@ -239,8 +240,32 @@ def load_spec(path: str | Path, problem: Problem) -> Spec:
             draws.append(axis)
     grid += [a for a in draws if a.kind == "grid"]
     draws = [a for a in draws if a.kind != "grid"]
+    _check_builds(problem, grid, path)
+    if metrics is not None:
+        from .worker import metric_columns
+        known = set(metric_columns(problem).values())
+        unknown = [m for m in metrics if m not in known]
+        if unknown:
+            raise UsageError(f"{_where(path, 'campaign', 'metrics')}: {unknown[0]!r} is not a "
+                             f"metric (metrics: {', '.join(sorted(known))})")
     return Spec(path, loops, seed, batch, timeout, duration, metrics, grid, draws, units,
                 spike_size, text)
+
+
+def _check_builds(problem: Problem, grid: list[Axis], path) -> None:
+    """Every solver, controller and preset of the grid exists for the problem (refused here,
+    not by a worker)."""
+    from .. import solvers
+    from ..solvers.base import merge_options
+    values = {a.column: a.args for a in grid if a.column in ("solver", "controller", "preset")}
+    for solver, controller, preset in itertools.product(values.get("solver", (None,)),
+                                                        values.get("controller", (None,)),
+                                                        values.get("preset", (None,))):
+        try:
+            family = solvers.family_for(problem, solver, controller)
+            merge_options(family, problem, preset, {})
+        except UsageError as exc:
+            raise UsageError(f"{_where(path, 'grid')}: {exc}") from None
 
 
 # ---- expansion ---------------------------------------------------------------------------------

@@ -112,8 +112,11 @@ def judge(problem, row: dict) -> dict:
                                           ("diverged", "recovered", "not_initialized"))
     inside = row["nonfinite_input"] == 0 and row["min_input_margin"] > 0
     finite = row["finite"] and all(np.isfinite(row[f"mse.{lab}"]) for lab, *_ in problem.tracking)
-    return {"tracked": tracked, "inputs_inside": bool(inside), "failed": not finite,
-            "error": "" if finite else "non-finite plant state or tracking error"}
+    error = "" if finite else "non-finite plant state or tracking error"
+    if row["nonfinite_input"]:  # the C solver must never return one
+        error = f"{row['nonfinite_input']} non-finite inputs from the controller"
+    return {"tracked": tracked, "inputs_inside": bool(inside), "failed": bool(error),
+            "error": error}
 
 
 def failed_row(loop: dict, error: str) -> dict:
