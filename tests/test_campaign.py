@@ -93,6 +93,7 @@ def test_expansion_is_deterministic_and_seeded(small, tmp_path):
     ("loops = [\n", "not valid TOML"),
     ("[grid]\npreset = [\"fastest\"]\n", "unknown preset 'fastest'"),
     ("[campaign]\nmetrics = [\"mse.Z\"]\n", "'mse.Z' is not a metric"),
+    ("[grid]\noptions = [{krylov = 3}]\n", "krylov"),
 ])
 def test_malformed_specs_are_refused_by_name(falcon, tmp_path, text, message):
     with pytest.raises(Exception) as info:

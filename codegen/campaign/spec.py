@@ -6,8 +6,10 @@ so the same spec gives the same loops and the same tasks whatever runs them.
 
     [campaign]   loops (per grid point), seed, batch (loops per task), timeout (s per task),
                  duration (s; default: each scenario's), metrics (columns to keep)
-    [grid]       scenario, N, preset, precision ("double"/"float"), solver, controller:
-                 lists; every combination is a grid point (each is one generated controller)
+    [grid]       scenario, N, preset, precision ("double"/"float"), solver, controller,
+                 options (tables of solver settings over the preset, e.g.
+                 {gn_iterations = 2}): lists; every combination is a grid point (each is one
+                 generated controller)
     [plant]      per parameter (or "*": every parameter not named): a factor on its default
     [disturbance]  per declared disturbance: its constant value
     [start]      per state (or "*"): added to the scenario's x0; units = "scale" (default:
@@ -35,7 +37,7 @@ import numpy as np
 from ..errors import UsageError
 from ..problem import Problem
 
-GRID_KEYS = ("scenario", "N", "preset", "precision", "solver", "controller")
+GRID_KEYS = ("scenario", "N", "preset", "precision", "solver", "controller", "options")
 SECTIONS = ("campaign", "grid", "plant", "disturbance", "start", "noise", "faults")
 CAMPAIGN_KEYS = ("loops", "seed", "batch", "timeout", "duration", "metrics", "name")
 FAULT_KEYS = ("dropout", "spike", "spike_size")
@@ -196,6 +198,11 @@ def load_spec(path: str | Path, problem: Problem) -> Spec:
         elif key == "N":
             if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in values):
                 raise UsageError(f"{where}: horizons are integers >= 1, got {values}")
+        elif key == "options":
+            if not all(isinstance(v, dict) for v in values):
+                raise UsageError(f"{where}: tables of solver settings, e.g. "
+                                 "[{gn_iterations = 2}, {gn_iterations = 4}]")
+            values = [json.dumps(v, sort_keys=True) for v in values]  # one column value each
         elif key == "precision":
             bad = [v for v in values if v not in ("double", "float")]
             if bad:
@@ -257,20 +264,21 @@ def _check_builds(problem: Problem, grid: list[Axis], path) -> None:
     not by a worker)."""
     from .. import solvers
     from ..solvers.base import merge_options
-    values = {a.column: a.args for a in grid if a.column in ("solver", "controller", "preset")}
-    for solver, controller, preset in itertools.product(values.get("solver", (None,)),
-                                                        values.get("controller", (None,)),
-                                                        values.get("preset", (None,))):
+    values = {a.column: a.args for a in grid
+              if a.column in ("solver", "controller", "preset", "options")}
+    for solver, controller, preset, options in itertools.product(
+            values.get("solver", (None,)), values.get("controller", (None,)),
+            values.get("preset", (None,)), values.get("options", ("{}",))):
         try:
             family = solvers.family_for(problem, solver, controller)
-            merge_options(family, problem, preset, {})
+            merge_options(family, problem, preset, json.loads(options))
         except UsageError as exc:
             raise UsageError(f"{_where(path, 'grid')}: {exc}") from None
 
 
 # ---- expansion ---------------------------------------------------------------------------------
 
-BUILD_KEYS = ("scenario", "N", "preset", "precision", "solver", "controller")
+BUILD_KEYS = GRID_KEYS
 
 
 @dataclass
@@ -337,7 +345,7 @@ def build_of(problem: Problem, point: dict) -> dict:
     return {"scenario": problem.scenario(point.get("scenario")).name,
             "N": int(point.get("N", problem.N)), "preset": point.get("preset"),
             "precision": point.get("precision", "double"), "solver": point.get("solver"),
-            "controller": point.get("controller")}
+            "controller": point.get("controller"), "options": point.get("options", "{}")}
 
 
 def expand(problem: Problem, spec: Spec, identity: str) -> list[Task]:

@@ -9,6 +9,7 @@ its disk across processes, keyed by content) and reused by every later task of t
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import tempfile
@@ -57,7 +58,9 @@ def _harness(problem_bundle: dict, build: dict, root: Path):
     ident = (problem_bundle["digest"], tuple(sorted(build.items(), key=str)))
     if ident not in _HARNESSES:
         problem = _problem(problem_bundle, root).replace(N=build["N"])
-        options = {"controller": build["controller"]} if build["controller"] else {}
+        options = json.loads(build.get("options") or "{}")
+        if build["controller"]:
+            options["controller"] = build["controller"]
         gen = generated_for(problem, build["scenario"], build["preset"], root,
                             build["solver"], single_precision=build["precision"] == "float",
                             **options)
