@@ -234,3 +234,18 @@ def test_workers_and_scheduler_are_exclusive(small, tmp_path):
     proc = cli("campaign", FALCON, small, "-o", tmp_path / "x", "--workers", "2",
                "--scheduler", "tcp://127.0.0.1:1", check=False)
     assert proc.returncode == 2 and "--workers" in proc.stderr
+
+
+@pytest.mark.fast
+def test_progress_line_on_a_terminal_only(capsys):
+    from codegen.campaign.run import _Progress
+    quiet = _Progress(100, 0)
+    quiet.tty = False
+    quiet(50, 2)
+    assert capsys.readouterr().err == ""
+    shown = _Progress(100, 0)
+    shown.tty = True
+    shown(50, 2)
+    shown(50, 2)
+    err = capsys.readouterr().err
+    assert "1/2 tasks, 50/100 loops" in err and "loops/s, ETA" in err and err.endswith("\n")

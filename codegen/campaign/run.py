@@ -50,7 +50,7 @@ def plan(problem_file: str | Path, spec_file: str | Path) -> Plan:
                 problem)
 
 
-def replay_command(p: Plan, out: Path, loop: int | None) -> str:
+def replay_command(p: Plan, out: Path, loop: int | str | None) -> str:
     """The command that replays `loop` alone (None: that runs the campaign)."""
     return (f"nmpc-codegen campaign {p.problem_file} {p.spec.path} -o {out}"
             + (f" --replay {loop}" if loop is not None else ""))

@@ -60,7 +60,8 @@ def write_results(p, out: Path, elapsed: float, ran: int, task_errors: list,
     (out / "summary.json").write_text(json.dumps(record, indent=1) + "\n")
 
     lines = [f"# Campaign: {problem_name}, {p.spec.path.name}", "",
-             f"Produced by `{command_of(None)}`.", "",
+             f"Produced by `{command_of(None)}`. Any row replays alone: "
+             f"`{command_of('LOOP')}`.", "",
              f"{len(rows)} closed loops in {len(p.tasks)} tasks (the generated C by the "
              "harness, batch mode). Tracked: finite states and no DIVERGED, RECOVERED or "
              "NOT_INITIALIZED sample; inputs inside: strictly inside their bounds at every "
