@@ -31,7 +31,11 @@ def serial(p, count: int, root: Path) -> float:
     """Seconds per loop of the one-process-per-loop Python loop over the first `count` (the
     controller generated and its harness compiled before the clock starts)."""
     from codegen.problem import load_problem
-    loops = [(t, lp) for t in p.tasks for lp in t.loops][:count]
+    loops = []
+    for t in p.tasks:
+        loops += [(t, lp) for lp in t.loops[:count - len(loops)]]
+        if len(loops) >= count:
+            break
     task = loops[0][0]
     problem = load_problem(p.problem_file).replace(N=task.build["N"])
     gen = generated_for(problem, task.build["scenario"], task.build["preset"], root)
@@ -57,7 +61,7 @@ def main() -> None:
     args = ap.parse_args()
     root = cache_dir()
     p = plan(args.problem, args.spec)
-    total = sum(len(t.loops) for t in p.tasks)
+    total = sum(t.count for t in p.tasks)
     per_loop = serial(p, args.serial, root)
     rows = [["serial Python loop (one harness process per loop)", "1",
              f"{1 / per_loop:.1f}", f"{per_loop * total:.0f} (extrapolated from "

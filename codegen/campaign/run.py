@@ -109,7 +109,7 @@ def _columns(p: Plan) -> list[str] | None:
     if p.spec.metrics is None:
         return None
     keep = ["loop", "tracked", "inputs_inside", "failed", "error"]
-    keep += list(p.tasks[0].loops[0].axes) if p.tasks else []
+    keep += list(p.tasks[0].loop(p.tasks[0].first).axes) if p.tasks else []
     return keep + list(p.spec.metrics)
 
 
@@ -131,7 +131,7 @@ def run_campaign(problem_file, spec_file, out, scheduler: str | None = None,
         if not part.exists():
             todo.append(t)
     say = log or (lambda text: None)
-    total = sum(len(t.loops) for t in p.tasks)
+    total = sum(t.count for t in p.tasks)
     say(f"{len(p.tasks)} tasks ({total} closed loops), {len(p.tasks) - len(todo)} already "
         "done")
     t0 = time.perf_counter()
@@ -143,7 +143,7 @@ def run_campaign(problem_file, spec_file, out, scheduler: str | None = None,
             shared = client.scatter(p.bundle, broadcast=True)
             futures = {client.submit(run_task, shared, t.payload(), root, key=f"loops-{t.key}",
                                      pure=False): t for t in todo}
-            progress = _Progress(total, total - sum(len(t.loops) for t in todo))
+            progress = _Progress(total, total - sum(t.count for t in todo))
             for future in as_completed(futures):
                 task = futures[future]
                 try:
@@ -155,7 +155,7 @@ def run_campaign(problem_file, spec_file, out, scheduler: str | None = None,
                     result = {"key": task.key, "worker": "", "time": {},
                               "rows": [failed_row(vars(lp), reason) for lp in task.loops]}
                 _write_part(out, result, columns)
-                progress(len(task.loops), len(p.tasks))
+                progress(task.count, len(p.tasks))
         finally:
             client.close()
             if cluster is not None:
@@ -168,10 +168,9 @@ def run_campaign(problem_file, spec_file, out, scheduler: str | None = None,
 
 def find_loop(p: Plan, loop: int):
     for t in p.tasks:
-        for lp in t.loops:
-            if lp.loop == loop:
-                return t, lp
-    total = sum(len(t.loops) for t in p.tasks)
+        if t.first <= loop < t.first + t.count:
+            return t, t.loop(loop)
+    total = sum(t.count for t in p.tasks)
     raise UsageError(f"--replay {loop}: the campaign has loops 0 to {total - 1}")
 
 

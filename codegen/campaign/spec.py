@@ -77,6 +77,7 @@ class Spec:
     start_units: str = "scale"
     spike_size: float = 1e6
     text: str = field(default="", repr=False)
+    canonical: str = field(default="", repr=False)  # the parsed spec as JSON (comments aside)
 
     @property
     def grid_points(self) -> list[dict]:
@@ -144,7 +145,12 @@ def load_spec(path: str | Path, problem: Problem) -> Spec:
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"campaign spec {path}: not found")
-    text = path.read_text()
+    return parse_spec(path.read_text(), problem, path)
+
+
+def parse_spec(text: str, problem: Problem, path: str | Path = "SPEC.toml") -> Spec:
+    """load_spec of a spec's text (what a worker does with the text its task carries)."""
+    path = Path(path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -256,7 +262,7 @@ def load_spec(path: str | Path, problem: Problem) -> Spec:
             raise UsageError(f"{_where(path, 'campaign', 'metrics')}: {unknown[0]!r} is not a "
                              f"metric (metrics: {', '.join(sorted(known))})")
     return Spec(path, loops, seed, batch, timeout, duration, metrics, grid, draws, units,
-                spike_size, text)
+                spike_size, text, json.dumps(raw, sort_keys=True, default=str))
 
 
 def _check_builds(problem: Problem, grid: list[Axis], path) -> None:
@@ -305,16 +311,48 @@ class Loop:
 
 @dataclass
 class Task:
-    """A batch of closed loops of one generated controller: the unit of work."""
+    """A batch of closed loops of one generated controller: the unit of work. It carries what
+    draws its loops (the spec, the grid point, the range of loop indices), not the loops: they
+    are drawn where the task runs (`loops`), so the driver's work and memory grow with the
+    number of tasks, not of loops."""
     key: str
     build: dict
     duration: float
-    loops: list[Loop]
     timeout: float
+    point: dict
+    first: int
+    count: int
+    problem: Problem = field(repr=False)
+    spec: Spec = field(repr=False)
+
+    @property
+    def loops(self) -> list[Loop]:
+        return draw_loops(self.problem, self.spec, self.point, self.first, self.count,
+                          self.duration)
+
+    def loop(self, index: int) -> Loop:
+        """Loop `index` of this task alone."""
+        if not self.first <= index < self.first + self.count:
+            raise IndexError(index)
+        return draw_loops(self.problem, self.spec, self.point, index, 1, self.duration)[0]
 
     def payload(self) -> dict:
+        """What a worker gets: the loops are drawn there (worker.run_task)."""
         return {"key": self.key, "build": self.build, "duration": self.duration,
-                "timeout": self.timeout, "loops": [vars(lp) for lp in self.loops]}
+                "timeout": self.timeout, "point": self.point, "first": self.first,
+                "count": self.count, "spec_text": self.spec.text,
+                "spec_name": self.spec.path.name}
+
+
+def draw_loops(problem: Problem, spec: Spec, point: dict, first: int, count: int,
+               duration: float) -> list[Loop]:
+    """Loops first .. first + count - 1 of a grid point."""
+    from ..check.closed_loop import RunSettings
+    build = build_of(problem, point)
+    pr = problem.replace(N=build["N"])
+    base = RunSettings.from_scenario(pr, pr.scenario(build["scenario"]), duration)
+    steps = base.steps(pr.sample_time)
+    return [_loop(pr, spec, first + s, point, base, steps) for s in range(count)]
 
 
 def _loop(problem: Problem, spec: Spec, index: int, point: dict, base, steps: int) -> Loop:
@@ -350,22 +388,20 @@ def build_of(problem: Problem, point: dict) -> dict:
 
 def expand(problem: Problem, spec: Spec, identity: str) -> list[Task]:
     """Every task of the campaign, in loop order. `identity`: what else defines a result
-    (the problem files and the code), part of every task's key."""
-    from ..check.closed_loop import RunSettings
+    (the problem files and the code), part of every task's key with the parsed spec, the
+    controller and the task's loop range."""
     tasks, index = [], 0
     for point in spec.grid_points:
         build = build_of(problem, point)
-        pr = problem.replace(N=build["N"])
         duration = spec.duration if spec.duration is not None else \
             problem.scenario(build["scenario"]).duration
-        base = RunSettings.from_scenario(pr, pr.scenario(build["scenario"]), duration)
-        steps = base.steps(pr.sample_time)
-        loops = [_loop(pr, spec, index + s, point, base, steps) for s in range(spec.loops)]
-        index += spec.loops
-        for start in range(0, len(loops), spec.batch):
-            chunk = loops[start:start + spec.batch]
-            body = json.dumps({"identity": identity, "build": build, "duration": duration,
-                               "loops": [vars(lp) for lp in chunk]}, sort_keys=True)
+        for start in range(0, spec.loops, spec.batch):
+            count = min(spec.batch, spec.loops - start)
+            body = json.dumps({"identity": identity, "spec": spec.canonical, "build": build,
+                               "duration": duration, "point": point, "first": index + start,
+                               "count": count}, sort_keys=True)
             key = hashlib.sha256(body.encode()).hexdigest()[:20]
-            tasks.append(Task(key, build, duration, chunk, spec.timeout))
+            tasks.append(Task(key, build, duration, spec.timeout, point, index + start, count,
+                              problem, spec))
+        index += spec.loops
     return tasks

@@ -51,7 +51,7 @@ def write_results(p, out: Path, elapsed: float, ran: int, task_errors: list,
     record = {
         "problem": str(p.problem_file), "spec": str(p.spec.path), "loops": len(rows),
         "tasks": len(p.tasks), "tasks_run": ran, "elapsed_s": elapsed,
-        "loops_per_s": (sum(len(t.loops) for t in p.tasks) / elapsed) if ran == len(p.tasks)
+        "loops_per_s": (sum(t.count for t in p.tasks) / elapsed) if ran == len(p.tasks)
         and elapsed > 0 else None,
         "tracked": sum(bool(r["tracked"]) for r in rows),
         "inputs_inside": sum(bool(r["inputs_inside"]) for r in rows),

@@ -4,7 +4,8 @@ harness in one process (harness mode `batch`).
 The problem travels as its files (a bundle: the problem file and the Python files beside it),
 so a worker on another machine needs the package installed and nothing else. The generated
 folder and the compiled harness of a build are made once per worker process (and cached on
-its disk across processes, keyed by content) and reused by every later task of that build."""
+its disk across processes, keyed by content) and reused by every later task of that build.
+A task names its loops (spec, grid point, index range); the worker draws them."""
 
 from __future__ import annotations
 
@@ -21,9 +22,10 @@ import numpy as np
 from ..paths import exclusive
 from ..status import FLAGS
 
-# Per worker process: bundle digest -> problem; build identity -> harness.
+# Per worker process: bundle digest -> problem; build identity -> harness; spec -> parsed.
 _PROBLEMS: dict = {}
 _HARNESSES: dict = {}
+_SPECS: dict = {}
 
 
 def bundle(problem_file: str | Path) -> dict:
@@ -66,6 +68,16 @@ def _harness(problem_bundle: dict, build: dict, root: Path):
                             **options)
         _HARNESSES[ident] = build_harness(gen, root)
     return _HARNESSES[ident]
+
+
+def _draw(problem_bundle: dict, task: dict, root: Path) -> list:
+    from .spec import draw_loops, parse_spec
+    problem = _problem(problem_bundle, root)
+    key = (problem_bundle["digest"], task["spec_text"])
+    if key not in _SPECS:
+        _SPECS[key] = parse_spec(task["spec_text"], problem, task["spec_name"])
+    return draw_loops(problem, _SPECS[key], task["point"], task["first"], task["count"],
+                      task["duration"])
 
 
 def metric_columns(problem) -> dict:
@@ -135,6 +147,8 @@ def run_task(problem_bundle: dict, task: dict, root: str | None = None,
     t0 = time.perf_counter()
     root = Path(root) if root else cache_dir()
     h = _harness(problem_bundle, task["build"], root)
+    if "loops" not in task:  # drawn here from the spec (spec.Task.payload)
+        task = {**task, "loops": [vars(lp) for lp in _draw(problem_bundle, task, root)]}
     t_build = time.perf_counter() - t0
     result = run_loops(h, task, trajectories)
     result["time"]["build"] = t_build
