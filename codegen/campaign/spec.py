@@ -299,6 +299,16 @@ class Loop:
     seed: int
     events: list  # [first sample, length, kind (0 dropout, 1 spike), value]
 
+    @classmethod
+    def of_settings(cls, index: int, settings, noise=None, seed: int = 0,
+                    events=()) -> "Loop":
+        """The loop of one check.closed_loop.RunSettings (start, plant, disturbance)."""
+        nx = settings.x0.size
+        return cls(index, {}, settings.x0.tolist(), settings.plant_parameters.tolist(),
+                   settings.disturbance.tolist(),
+                   [0.0] * nx if noise is None else [float(v) for v in noise], seed,
+                   [list(e) for e in events])
+
     def line(self) -> str:
         """The loop as a line of the harness batch file (harness/main.cpp parse_loop)."""
         words = [str(self.loop), *map(repr, self.x0), *map(repr, self.plant),

@@ -209,14 +209,3 @@ def measurement_noise(problem: Problem, settings: RunSettings, std, seed: int = 
     rng = np.random.default_rng(seed)
     std = np.broadcast_to(np.asarray(std, dtype=float), (problem.nx,))
     return rng.normal(size=(settings.steps(problem.sample_time) + 1, problem.nx)) * std
-
-
-def sensor_faults(problem: Problem, settings: RunSettings, spike: float = 1e6) -> np.ndarray:
-    """A problem-agnostic fault schedule: a 3-sample dropout (every state NaN) at a quarter of
-    the run, and a 3-sample spike (every state + `spike`) at half of it."""
-    steps = settings.steps(problem.sample_time)
-    off = np.zeros((steps + 1, problem.nx))
-    a, b = steps // 4, steps // 2
-    off[a:a + 3] = np.nan
-    off[b:b + 3] = spike
-    return off

@@ -408,11 +408,12 @@ def robustness_table(problem: Problem, scenarios: list[str], horizons: list[int]
         for j, (name, kwargs) in enumerate([("nominal", {}), *conditions]):
             st = RunSettings.from_scenario(pr, gen.scenario, **kwargs)
             std = np.broadcast_to(np.asarray(noise, dtype=float), (pr.nx,)) \
-                if name == "noise" else np.zeros(pr.nx)
+                if name == "noise" else None
+            # A problem-agnostic fault schedule: a 3-sample dropout (every state NaN) at a
+            # quarter of the run, a 3-sample spike (every state + 1e6) at half of it.
             events = [[steps // 4, 3, 0, 0.0], [steps // 2, 3, 1, 1e6]] if name == "faults" \
                 else []
-            loops.append(Loop(j, {}, st.x0.tolist(), st.plant_parameters.tolist(),
-                              st.disturbance.tolist(), std.tolist(), 3, events))
+            loops.append(Loop.of_settings(j, st, std, 3, events))
         result = run_loops(build_harness(gen, root), {
             "duration": nominal_settings.duration, "timeout": 3600.0,
             "loops": [vars(lp) for lp in loops]})

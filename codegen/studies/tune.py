@@ -7,8 +7,8 @@ instructions where valgrind is installed, else the operation count of the genera
 functions times their calls per update (the family's `calls_per_update`). They are tried from
 the cheapest up; the first that passes every case is chosen (a candidate stops at its first
 failing case). A candidate's C closed loops run as one harness batch per scenario, the
-campaign machinery (codegen.campaign.worker.run_loops). Everything is deterministic: the same problem, seed and candidates give the
-same table and the same choice."""
+campaign machinery (codegen.campaign.worker.run_loops). Everything is deterministic: the
+same problem, seed and candidates give the same table and the same choice."""
 
 from __future__ import annotations
 
@@ -90,10 +90,7 @@ def tune(problem: Problem, root: Path, solver: str | None = None, scenarios=None
     total = len(ranked) * len(cases)
     for k, c in enumerate(ranked):
         c.evaluated = True
-        runs = {}  # the candidate's C closed loops, one batch per scenario
-        for sc in dict.fromkeys(case.scenario for case in cases):
-            mine = [case for case in cases if case.scenario == sc]
-            runs.update(zip(map(id, mine), vehicles.c_runs(mine, build(c, sc), root)))
+        runs = vehicles.c_runs_by_scenario(cases, lambda sc, c=c: build(c, sc), root)
         for case in list(cases):
             result = vehicles.evaluate(case, build(c, case.scenario), root, oracles,
                                        runs[id(case)])

@@ -121,8 +121,7 @@ def c_runs(case_list: list, generated, root: Path) -> list:
         if duration not in (None, st.duration):
             raise ValueError("c_runs: cases of one duration")
         duration = st.duration
-        loops.append(vars(Loop(j, {}, st.x0.tolist(), st.plant_parameters.tolist(),
-                               st.disturbance.tolist(), [0.0] * pr.nx, 0, [])))
+        loops.append(vars(Loop.of_settings(j, st)))
     with tempfile.TemporaryDirectory(prefix="nmpc-cases-") as tmp:
         result = run_loops(build_harness(generated, root),
                            {"duration": duration, "timeout": 3600.0, "loops": loops}, tmp)
@@ -130,6 +129,15 @@ def c_runs(case_list: list, generated, root: Path) -> list:
         if bad or len(result["rows"]) != len(loops):
             raise BuildError(f"harness batch failed: {bad[0] if bad else 'loops missing'}")
         return [read_trajectory(pr, Path(tmp) / f"{j}.csv") for j in range(len(loops))]
+
+
+def c_runs_by_scenario(case_list: list, generated_for_scenario, root: Path) -> dict:
+    """id(case) -> its C closed loop, the cases of each scenario in one batch."""
+    runs = {}
+    for sc in dict.fromkeys(c.scenario for c in case_list):
+        mine = [c for c in case_list if c.scenario == sc]
+        runs.update(zip(map(id, mine), c_runs(mine, generated_for_scenario(sc), root)))
+    return runs
 
 
 def evaluate(case: Case, generated, root: Path, oracles: Oracles, run=None) -> dict:
@@ -182,10 +190,7 @@ def run_cases(problem: Problem, generated_for_scenario, root: Path, oracles: Ora
     """Evaluate every case with the build of its scenario (generated_for_scenario(sc)); the C
     closed loops of a scenario run as one batch."""
     done = done if done is not None else [0]
-    runs = {}
-    for sc in dict.fromkeys(c.scenario for c in case_list):
-        mine = [c for c in case_list if c.scenario == sc]
-        runs.update(zip(map(id, mine), c_runs(mine, generated_for_scenario(sc), root)))
+    runs = c_runs_by_scenario(case_list, generated_for_scenario, root)
     for case in case_list:
         case.result = evaluate(case, generated_for_scenario(case.scenario), root, oracles,
                                runs[id(case)])
