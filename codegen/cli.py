@@ -316,8 +316,21 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--build-dir", default=None, metavar="DIR",
                    help="the workers' cache of generated folders and harnesses (default: "
                         "$NMPC_CODEGEN_BUILD_DIR or ~/.cache/nmpc-codegen on each worker)")
+    pl = sub.add_parser("plan", help="the path planner (dissertation ch. 3) along a corridor: "
+                        "generated C against its Python reference and IPOPT",
+                        formatter_class=fmt)
+    pl.add_argument("problem", metavar="PROBLEM.py",
+                    help="description file defining `planner = Planner(...)`")
+    pl.add_argument("--corridor", default=None, help="corridor (default: the first declared)")
+    pl.add_argument("-o", "--output", default=None, metavar="DIR",
+                    help="write the generated planner folder here")
+    pl.add_argument("--build-dir", default=None, metavar="DIR",
+                    help="build cache (default: $NMPC_CODEGEN_BUILD_DIR or ~/.cache/nmpc-codegen)")
+    pl.add_argument("--plot", default=None, metavar="FILE.png",
+                    help="corridor, planned segments and the executed path")
+    pl.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _SUBPARSERS.update({"build": b, "simulate": s, "verify": v, "bench": bn, "report": r,
-                        "tune": t, "campaign": c})
+                        "tune": t, "campaign": c, "plan": pl})
     return top
 
 
@@ -834,7 +847,43 @@ def cmd_campaign(args) -> int:
     return 0
 
 
-COMMANDS = {"build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify,
+def cmd_plan(args) -> int:
+    import json
+    from .check.verify import cache_dir
+    from .planning.check import verify_planner
+    from .planning.emit import generate_planner
+    from .planning.planner import PlanningProblem, load_planner
+    _output_file(args.plot, "--plot", PLOT_FORMATS)
+    planner = load_planner(args.problem)
+    corridor = planner.corridor(args.corridor)
+    pp = PlanningProblem(planner)
+    if args.output:
+        generate_planner(pp, Path(args.output))
+    root = Path(args.build_dir) if args.build_dir else cache_dir()
+    result = verify_planner(pp, corridor, root / "planning")
+    plans = result.pop("_plans")
+    if args.plot:
+        from .planning.plot import plot_plans
+        plot_plans(pp, corridor, plans, args.plot,
+                   title=f"{planner.name}: {args.corridor or next(iter(planner.corridors))}")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        t = result["seconds_per_plan_c"]
+        print(f"{result['plans']} plans: C against Python {result['max_rel_step_dev']:.1e} "
+              f"(largest relative deviation of a plan), corridor violation "
+              f"{result['corridor_violation']:.1e} m, status {', '.join(result['status_c'])}, "
+              f"C {t['median'] * 1e3:.2f} ms per plan (median)")
+        if "optimality_gap" in result:
+            g = result["optimality_gap"]
+            print(f"against IPOPT: objective above the converged plan by {g['absolute_max']:.1e} "
+                  f"at most (median {g['absolute_median']:.1e})")
+    if args.plot and not args.json:
+        print(f"plot: {args.plot}")
+    return 0 if result["max_rel_step_dev"] <= 1e-8 else 1
+
+
+COMMANDS = {"plan": cmd_plan, "build": cmd_build, "simulate": cmd_simulate, "verify": cmd_verify,
             "bench": cmd_bench, "report": cmd_report, "tune": cmd_tune,
             "campaign": cmd_campaign}
 

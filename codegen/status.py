@@ -46,6 +46,10 @@ FLAGS = (
     Flag("SOFT_ACTIVE", 2048, "soft_active", "a soft constraint is violated",
          "a soft constraint is violated somewhere on the predicted horizon (its penalty is "
          "active)", common=False),
+    Flag("CORRIDOR_VIOLATED", 4096, "corridor_violated", "the plan leaves its corridor",
+         "planner: the plan leaves its constraints (corridor or continuity) by more than "
+         "1e-6 at a sample (the corridor is too narrow for a spline, or the iterations too "
+         "few); the plan is returned", common=False),
 )
 
 OK = 0
@@ -62,6 +66,7 @@ FALLBACK = _BY_MACRO["FALLBACK"]
 CONTRACTION_RELAXED = _BY_MACRO["CONTRACTION_RELAXED"]
 LAW_SATURATED = _BY_MACRO["LAW_SATURATED"]
 SOFT_ACTIVE = _BY_MACRO["SOFT_ACTIVE"]
+CORRIDOR_VIOLATED = _BY_MACRO["CORRIDOR_VIOLATED"]
 
 STATUS_NAMES = {f.bit: f.name for f in FLAGS}
 

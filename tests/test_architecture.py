@@ -21,8 +21,8 @@ from conftest import ROOT
 
 PACKAGE = ROOT / "codegen"
 # The pipeline: a module may import from its own stage and the stages before it.
-STAGES = ["foundation", "problem", "derive", "solvers", "emit", "build", "check", "campaign",
-          "studies", "cli"]
+STAGES = ["foundation", "problem", "derive", "solvers", "emit", "build", "planning", "check",
+          "campaign", "studies", "cli"]
 FOUNDATION = {"__init__", "errors", "markdown", "paths", "status", "vec"}
 
 

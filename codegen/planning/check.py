@@ -1,0 +1,129 @@
+"""The generated planner against its Python reference and against IPOPT, on a receding-
+horizon run along a corridor: the folder's own C built as a shared library (CMake, -O2
+-ffp-contract=off as the controllers' checks) and called through ctypes."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import shutil
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..build import cmake_build, folder_prefix, workspace_bytes
+from ..errors import BuildError
+from ..status import names
+from . import planner as planning
+from .emit import generate_planner
+from .planner import Corridor, PlanningProblem, ReferencePlanner
+
+
+class CPlanner:
+    """The generated planner of `folder`, compiled under `build`."""
+
+    def __init__(self, folder: Path, build: Path, werror: bool = True):
+        folder, build = Path(folder), Path(build)
+        p = folder_prefix(folder)
+        cmake_build(folder, build, {f"{p.upper()}_SHARED": "ON",
+                                    f"{p.upper()}_WERROR": "ON" if werror else "OFF",
+                                    "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"},
+                    f"compiling {folder}")
+        lib = next(iter(sorted(build.glob(f"lib{p}.so*"))), None)
+        if lib is None:
+            raise BuildError(f"compiling {folder}: lib{p}.so not produced")
+        # a process loads one library per path: a copy named by the problem hash, so that a
+        # regenerated planner is never served by the library of an earlier one
+        digest = json.loads((folder / "metadata.json").read_text())["problem_hash"]
+        unique = build / f"lib{p}-{digest}.so"
+        if not unique.exists():
+            shutil.copyfile(lib, unique)
+        self.lib = ctypes.CDLL(str(unique))
+        self.ws = ctypes.create_string_buffer(workspace_bytes(folder, build))
+        dbl = ctypes.POINTER(ctypes.c_double)
+        self._plan = getattr(self.lib, f"{p}_plan")
+        self._plan.argtypes = [ctypes.c_void_p, dbl, dbl, dbl]
+        self._plan.restype = ctypes.c_uint
+        self._setup = getattr(self.lib, f"{p}_setup")
+        self._setup.argtypes = [ctypes.c_void_p]
+        self._path = getattr(self.lib, f"{p}_path")
+        self._path.argtypes = [ctypes.c_void_p, ctypes.c_double, dbl]
+        self._violation = getattr(self.lib, f"{p}_violation")
+        self._violation.argtypes = [ctypes.c_void_p]
+        self._violation.restype = ctypes.c_double
+        self.n = json.loads((folder / "metadata.json").read_text())["interface"]["alpha"]
+        self.seconds = []
+        self.setup()
+
+    @staticmethod
+    def _ptr(a: np.ndarray):
+        return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+    def setup(self):
+        self._setup(self.ws)
+
+    def plan(self, lower, upper) -> tuple[np.ndarray, int]:
+        lo = np.ascontiguousarray(lower, dtype=np.float64)
+        hi = np.ascontiguousarray(upper, dtype=np.float64)
+        out = np.zeros(self.n)
+        t = time.perf_counter()
+        status = int(self._plan(self.ws, self._ptr(lo), self._ptr(hi), self._ptr(out)))
+        self.seconds.append(time.perf_counter() - t)
+        return out, status
+
+    def path(self, s: float) -> np.ndarray:
+        y = np.zeros(3)
+        self._path(self.ws, float(s), self._ptr(y))
+        return y
+
+    def violation(self) -> float:
+        return float(self._violation(self.ws))
+
+
+def verify_planner(pp: PlanningProblem, corridor: Corridor, root: Path,
+                   x_start: float | None = None, oracle: bool = True) -> dict:
+    """The receding-horizon run of the generated C and of the Python reference, plan by plan,
+    and each plan against IPOPT on the same problem (started from the same initial guess, and
+    from the plan itself: the better is the converged reference)."""
+    root = Path(root)
+    folder = generate_planner(pp, root / "generated" / pp.planner.name, force=True)
+    c = CPlanner(folder, root / "build" / pp.planner.name)
+    ref = ReferencePlanner(pp)
+    c_plans = planning.receding_horizon(pp, corridor, c.plan, x_start)
+    py_plans = planning.receding_horizon(pp, corridor, ref.plan, x_start)
+    dev = max(float(np.max(np.abs(a.alpha - b.alpha))) / max(1.0, float(np.max(np.abs(b.alpha))))
+              for a, b in zip(c_plans, py_plans))
+    s_check = np.linspace(0.0, pp.planner.sensing_range, 11)
+    path_dev = max(float(np.max(np.abs(c.path(s) - pp.path(c_plans[-1].alpha, s))))
+                   for s in s_check)
+    out = {
+        "planner": pp.planner.name, "plans": len(c_plans),
+        "max_rel_step_dev": dev, "path_eval_dev": path_dev,
+        "status_c": sorted({n for p in c_plans for n in names(p.status)}),
+        "status_python": sorted({n for p in py_plans for n in names(p.status)}),
+        "same_status": all(a.status == b.status for a, b in zip(c_plans, py_plans)),
+        "max_sample_violation": max(p.violation for p in c_plans),
+        "corridor_violation": planning.path_violation(pp, corridor, c_plans),
+        "objective_total": float(sum(p.objective for p in c_plans)),
+        "seconds_per_plan_c": {"median": statistics.median(c.seconds),
+                               "p99": float(np.percentile(c.seconds, 99)),
+                               "max": max(c.seconds)},
+        "x0": [p.x0 for p in c_plans],
+    }
+    if oracle:
+        gaps, better, previous = [], 0, None
+        for p in c_plans:
+            lower, upper = planning.sense(pp, corridor, p.x0)
+            _, f_same, _ = planning.ipopt_plan(pp, lower, upper, previous)
+            _, f_local, _ = planning.ipopt_plan(pp, lower, upper, previous, start=p.alpha)
+            gaps.append(p.objective - min(f_local, f_same))
+            better += p.objective <= f_same * (1 + 1e-6) + 1e-12
+            previous = p.alpha
+        out["optimality_gap"] = {"absolute_median": float(np.median(gaps)),
+                                 "absolute_max": float(np.max(gaps)),
+                                 "objective_max": max(p.objective for p in c_plans)}
+        out["plans_at_or_below_ipopt_from_same_start"] = int(better)
+    out["_plans"] = c_plans
+    return out

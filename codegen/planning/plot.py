@@ -1,0 +1,46 @@
+"""Plots of a receding-horizon planning run: the corridor, every planned segment over its
+sensing range, and the executed path (each plan's first knot interval)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import spline
+from .planner import Corridor, PlanningProblem
+
+
+def plot_plans(pp: PlanningProblem, corridor: Corridor, plans, path, title: str = "") -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    s = np.linspace(0.0, pp.planner.sensing_range, 101)
+    B = spline.derivatives(pp.knots, pp.planner.order, s, 2)
+    fig, (ax, axk) = plt.subplots(2, 1, figsize=(10, 7), sharex=True,
+                                  gridspec_kw={"height_ratios": [2, 1]})
+    lo, hi = np.asarray(corridor.lower), np.asarray(corridor.upper)
+    ax.plot(lo[:, 0], lo[:, 1], "k-", lw=2, label="corridor")
+    ax.plot(hi[:, 0], hi[:, 1], "k-", lw=2)
+    first = s <= pp.h + 1e-12
+    for k, p in enumerate(plans):
+        y = B[0] @ p.alpha
+        ax.plot(p.x0 + s, y, color="tab:blue", lw=0.6, alpha=0.5,
+                label="planned segments (5 m each)" if k == 0 else None)
+        ax.plot(p.x0 + s[first], y[first], color="tab:red", lw=2,
+                label="executed path (first metre of each plan)" if k == 0 else None)
+        kappa = (B[2] @ p.alpha) / (1 + (B[1] @ p.alpha) ** 2) ** 1.5
+        axk.plot(p.x0 + s[first], kappa[first], color="tab:red", lw=1.5)
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    axk.set_xlabel("x [m]")
+    axk.set_ylabel("curvature [1/m]")
+    axk.grid(True, alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
