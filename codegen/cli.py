@@ -329,6 +329,11 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("--plot", default=None, metavar="FILE.png",
                     help="corridor, planned segments and the executed path")
     pl.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    pl.add_argument("--track", action="store_true",
+                    help="also track the planned path: the problem file's `problem` (a "
+                         "scenario named as the corridor) in the C harness, planner in the loop")
+    pl.add_argument("--track-plot", default=None, metavar="FILE.png",
+                    help="with --track: corridor, path and vehicle, forces, thrusts")
     _SUBPARSERS.update({"build": b, "simulate": s, "verify": v, "bench": bn, "report": r,
                         "tune": t, "campaign": c, "plan": pl})
     return top
@@ -854,18 +859,32 @@ def cmd_plan(args) -> int:
     from .planning.emit import generate_planner
     from .planning.planner import PlanningProblem, load_planner
     _output_file(args.plot, "--plot", PLOT_FORMATS)
+    _output_file(args.track_plot, "--track-plot", PLOT_FORMATS)
+    if args.track_plot and not args.track:
+        raise UsageError("--track-plot: needs --track")
     planner = load_planner(args.problem)
     corridor = planner.corridor(args.corridor)
     pp = PlanningProblem(planner)
     if args.output:
         generate_planner(pp, Path(args.output))
     root = Path(args.build_dir) if args.build_dir else cache_dir()
+    name = args.corridor or next(iter(planner.corridors))
     result = verify_planner(pp, corridor, root / "planning")
     plans = result.pop("_plans")
     if args.plot:
         from .planning.plot import plot_plans
-        plot_plans(pp, corridor, plans, args.plot,
-                   title=f"{planner.name}: {args.corridor or next(iter(planner.corridors))}")
+        plot_plans(pp, corridor, plans, args.plot, title=f"{planner.name}: {name}")
+    if args.track:
+        from .check.planning import track
+        from .problem import load_problem
+        problem = load_problem(args.problem)
+        tracked, run = track(problem, name, root)
+        result["tracking"] = tracked
+        if args.track_plot:
+            from .planning.plot import plot_tracking
+            plot_tracking(pp, corridor, plans, run, args.track_plot,
+                          f"{problem.name}: {name}, N = {problem.N}, generated C",
+                          getattr(problem, "thrust_matrix", None))
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -878,6 +897,14 @@ def cmd_plan(args) -> int:
             g = result["optimality_gap"]
             print(f"against IPOPT: objective above the converged plan by {g['absolute_max']:.1e} "
                   f"at most (median {g['absolute_median']:.1e})")
+    if "tracking" in result and not args.json:
+        t = result["tracking"]
+        print(f"tracking (generated C/GMRES, {t['preset']} preset, planner in the loop): MSE "
+              + ", ".join(f"{k} {v:.3g}" for k, v in t["mse"].items())
+              + f"; largest distance to the path after {t['transient_s']:g} s "
+              f"{t['max_path_error_after_transient']:.3g} m; the vehicle outside the corridor "
+              f"by {t['vehicle_corridor_violation']:.3g} m at most; C "
+              f"{t['seconds_per_update_c']['median'] * 1e6:.0f} us per update (median)")
     if args.plot and not args.json:
         print(f"plot: {args.plot}")
     return 0 if result["max_rel_step_dev"] <= 1e-8 else 1

@@ -127,3 +127,48 @@ def test_plan_command_prints_the_contract_metrics(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 10_000
     bad = cli("plan", ROOT / "examples" / "cartpole.py", build_root=tmp_path, check=False)
     assert bad.returncode != 0 and "define `planner = Planner(...)`" in bad.stderr
+
+
+def test_verify_tracks_the_planned_path_with_the_planner_in_the_c_loop(tmp_path):
+    """The contract of `verify` on a planning scenario, from a start nobody tuned for, in the
+    corridor the planner was not tuned on: the harness plans in C on its own cadence and
+    tracks; the Python closed loop (plans precomputed by the reference) agrees to 1e-8."""
+    import json
+    proc = cli("verify", EXAMPLE, "--scenario", "narrows", "--x0", "0,-0.3,0.4,0.2,0,0",
+               "--json", build_root=tmp_path)
+    out = json.loads(proc.stdout)
+    assert out["passed"], out["failures"]
+    assert out["max_rel_step_dev"] <= 1e-8 and out["max_rel_state_dev"] <= 1e-8
+    assert out["corridor_violation"] <= 1e-2
+    assert out["planner"]["max_rel_step_dev"] <= 1e-8
+    assert out["planner"]["status_c"] == ["ok"]
+    # tracked: the error is a 0.3 m start offset that decays; MSE over the whole run
+    assert out["mse"]["Y"] < 5e-3 and out["mse"]["X"] < 1e-3
+    assert out["status_counts"]["ok"] == out["steps"] + 1
+
+
+def test_planned_reference_replaces_the_compiled_one_in_the_harness():
+    from codegen.planning.harness import reference_files
+    from codegen.problem import load_problem
+    problem = load_problem(EXAMPLE)
+    files = reference_files(problem, "bends")
+    assert "falcon_planner.c" in files and "falcon_planning_planned_reference.c" in files
+    assert "falcon_planning_scenario_reference(" in files["falcon_planning_planned_reference.c"]
+    # the recipe's CasADi function and the scenario's reference agree where a plan holds
+    import casadi as ca
+    from codegen.planning.harness import augmentation
+    from codegen.planning.planner import reference_plans
+    pp, plans = reference_plans(problem.planner, "bends")
+    aug = augmentation(problem)
+    fn = ca.Function("ref", *[[t := ca.SX.sym("t")],
+                              [ca.vertcat(*problem.scenario("bends").reference(t))]])
+    for t in (3.0, 21.7, 40.05):
+        x = plans[0].x0 + problem.planner.speed * t
+        k = int((x - plans[0].x0) // pp.h)
+        s = x - plans[k].x0
+        c = pp.poly[0] @ plans[k].alpha
+        y = [sum(c[i] * np.prod([i - m for m in range(d)]) * s ** (i - d)
+                 for i in range(d, 4)) for d in range(5)]
+        p, _ = aug(y, x)
+        assert np.allclose(np.array(p).ravel(), np.array(fn(t)).ravel(), rtol=1e-12,
+                           atol=1e-12)

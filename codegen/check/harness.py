@@ -179,8 +179,12 @@ def build_harness(generated: Generated, build_root: Path, c_flags: str = REPRODU
     """Compile harness/ against the generated folder; reused when nothing changed.
     `toolchain`: extra CMake definitions (a cross compiler, its sysroot)."""
     pr = generated.problem
+    reference = None
+    if pr.planner is not None and generated.scenario.name in pr.planner.corridors:
+        from ..planning.harness import reference_files
+        reference = reference_files(pr, generated.scenario.name)
     support = emit.harness_support(generated.family, pr, generated.options, generated.ocp,
-                                   generated.scenario)
+                                   generated.scenario, reference)
     digest = hashlib.sha256()
     sources = {p.name: p.read_text() for p in sorted(harness_root().iterdir()) if p.is_file()}
     folder = {p.name: p.read_text() for p in sorted(generated.path.iterdir()) if p.is_file()}

@@ -157,6 +157,11 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         from .oracle import quality
         extra = quality(generated, settings, c, oracle, progress)
         runs["IPOPT"] = extra.pop("_oracle_run")
+    if pr.planner is not None and settings.scenario in pr.planner.corridors:
+        from ..planning.check import planning_checks
+        planned, planning_failures = planning_checks(pr, settings.scenario, c, root, tolerance)
+        extra.update(planned)
+        failures += planning_failures
     return {
         "problem": pr.name, **generated.settings,
         "scenario": settings.scenario, "horizon": pr.N, "duration": settings.duration,

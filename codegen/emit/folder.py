@@ -165,12 +165,18 @@ def solver_folder(family, problem, options, ocp, scenario, preset: str,
     return files
 
 
-def harness_support(family, problem, options, ocp, scenario) -> dict[str, str]:
+def harness_support(family, problem, options, ocp, scenario,
+                    reference_files: dict[str, str] | None = None) -> dict[str, str]:
     """The harness support folder: the plant and the scenario reference in C (double), and
-    the family's harness_adapter.hpp.j2 rendered."""
+    the family's harness_adapter.hpp.j2 rendered. `reference_files`: C sources that define
+    <p>_scenario_reference themselves (with the CasADi signature, declared in
+    <p>_planned_reference.h), in place of the scenario's compiled one."""
     p = problem.name
-    functions = [ocp.plant, ocp.reference(scenario, f"{p}_scenario_reference")]
+    functions = [ocp.plant]
+    if reference_files is None:
+        functions.append(ocp.reference(scenario, f"{p}_scenario_reference"))
     files = casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
+    files.update(reference_files or {})
     files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
                                       f"#define {p.upper()}_HARNESS_CONFIG_H\n"
                                       f"#include <math.h>\n"
@@ -178,8 +184,10 @@ def harness_support(family, problem, options, ocp, scenario) -> dict[str, str]:
                                       f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
     ctx = {**problem_context(problem, family),
            **family.harness_context(problem, options, ocp, scenario),
-           "support_sizes": casadi_work_sizes(functions), "single_precision": False,
-           "tracking": problem.tracking,
+           "support_sizes": {**casadi_work_sizes(functions),
+                             "res": max(2, casadi_work_sizes(functions)["res"])},
+           "single_precision": False, "tracking": problem.tracking,
+           "reference_header": f"{p}_planned_reference.h" if reference_files else None,
            "family": family.name}
     env = environment(family.template_dir)
     files["harness_adapter.hpp"] = render(env, "harness_adapter.hpp.j2", ctx)

@@ -127,3 +127,34 @@ def verify_planner(pp: PlanningProblem, corridor: Corridor, root: Path,
         out["plans_at_or_below_ipopt_from_same_start"] = int(better)
     out["_plans"] = c_plans
     return out
+
+
+def planning_checks(problem, scenario: str, run, root: Path, tolerance: float) -> tuple:
+    """For a problem whose scenario is a planner's corridor (problem.planner): the generated
+    planner against its Python reference along that corridor, the planned path's distance
+    outside the corridor, and the vehicle's (the closed loop `run`); (metrics, failures)."""
+    planner = problem.planner
+    corridor = planner.corridor(scenario)
+    pp = PlanningProblem(planner)
+    r = verify_planner(pp, corridor, Path(root) / "planning", oracle=False)
+    X, Y = run.x[:, 0], run.x[:, 1]
+    a, b = corridor.span
+    inside = (X >= a) & (X <= b)
+    lo, hi = corridor.at(X[inside])
+    vehicle = float(max(0.0, np.max(lo - Y[inside]), np.max(Y[inside] - hi))) \
+        if np.any(inside) else 0.0
+    metrics = {"corridor_violation": r["corridor_violation"],
+               "vehicle_corridor_violation": vehicle,
+               "planner": {k: r[k] for k in ("plans", "max_rel_step_dev", "status_c",
+                                             "max_sample_violation", "seconds_per_plan_c")}}
+    failures = []
+    if not r["max_rel_step_dev"] <= tolerance:
+        failures.append(f"planner: C deviates from Python by {r['max_rel_step_dev']:.3g} "
+                        f"relative (> {tolerance:g})")
+    if not r["same_status"]:
+        failures.append("planner: C and Python statuses differ")
+    if r["max_sample_violation"] > planning.VIOLATION_TOLERANCE:
+        failures.append(f"planner: a plan leaves its constraints by "
+                        f"{r['max_sample_violation']:.3g} at a sample")
+    return metrics, failures
+

@@ -56,6 +56,7 @@ class Corridor:
                 raise ProblemError(f"corridor {side} chain: non-finite vertex")
             if np.any(np.diff(pts[:, 0]) <= 0):
                 raise ProblemError(f"corridor {side} chain: x of the vertices must increase")
+            object.__setattr__(self, side, tuple((float(a), float(b)) for a, b in pts))
 
     @property
     def span(self) -> tuple[float, float]:
@@ -89,7 +90,11 @@ class Planner:
     regularization: float = 1e-3    # proximal term of each step, relative to the Hessian's
     #                                 largest diagonal entry (docs/planning.md: why)
     fraction: float = 0.995         # fraction to the boundary of the interior point steps
+    speed: float = 0.4              # m/s: the timing law x_d = x_start + speed t (Remark 5)
     corridors: dict = field(default_factory=dict, compare=False)  # scenario name -> Corridor
+    # reference(xd, yd, t) -> the tracker's reference signals (SX expressions) from the
+    # timed path (xd(t), yd(t)) = (x_start + speed t, S(xd)): the augmentation of Remark 5
+    reference: object = field(default=None, compare=False)
 
     def __post_init__(self):
         if not self.name.isidentifier():
@@ -107,7 +112,7 @@ class Planner:
                                f"splines (end multiplicity = order = {self.order}) are "
                                "supported: the path then starts and ends at its first and last "
                                "control parameter")
-        for key in ("sensing_range", "tolerance", "regularization"):
+        for key in ("sensing_range", "tolerance", "regularization", "speed"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ProblemError(f"planner {key} = {value!r}: a finite positive number")
@@ -116,6 +121,8 @@ class Planner:
         for name, c in self.corridors.items():
             if not isinstance(c, Corridor):
                 raise ProblemError(f"planner corridor {name!r}: a Corridor")
+        if self.reference is not None and not callable(self.reference):
+            raise ProblemError("planner reference: a function (xd, yd, t) -> reference signals")
 
     @property
     def spacing(self) -> float:
@@ -417,3 +424,52 @@ def path_violation(problem: PlanningProblem, corridor: Corridor, plans: list[Pla
         lo, hi = corridor.at(p.x0 + s)
         worst = max(worst, float(np.max(lo - y)), float(np.max(y - hi)))
     return max(worst, 0.0)
+
+
+_PLANS: dict = {}
+
+
+def reference_plans(planner: Planner, corridor: str | None = None) -> tuple:
+    """The Python reference's receding-horizon plans along a declared corridor (computed
+    once per process; the generated C gives the same plans to 1e-11, `nmpc-codegen plan`)."""
+    name = corridor or next(iter(planner.corridors))
+    key = (planner, name, planner.corridor(name))
+    if key not in _PLANS:
+        pp = PlanningProblem(planner)
+        _PLANS[key] = (pp, receding_horizon(pp, planner.corridor(name),
+                                            ReferencePlanner(pp).plan))
+    return _PLANS[key]
+
+
+def executed_path(pp: PlanningProblem, plans: list[Plan], x: ca.SX) -> ca.SX:
+    """y = S(x) of the path the vehicle is given: each plan on its first knot interval
+    [x0, x0 + h) (the next plan takes over at its start), the last plan beyond."""
+    def cubic(p: Plan):
+        c = pp.poly[0] @ p.alpha
+        s = x - p.x0
+        out = ca.SX(0)
+        for k in range(len(c) - 1, -1, -1):
+            out = out * s + float(c[k])
+        return out
+    y = cubic(plans[-1])
+    for k in range(len(plans) - 2, -1, -1):
+        y = ca.if_else(x < plans[k + 1].x0, cubic(plans[k]), y)
+    return y
+
+
+def timed_reference(planner: Planner, corridor: str) -> tuple:
+    """(reference(t), duration): the planner's reference recipe on the executed path of the
+    corridor with the timing law; the duration ends where the horizon of the last sample
+    (1 s of look-ahead at most) still lies on the last plan's first interval."""
+    if planner.reference is None:
+        raise ProblemError(f"planner {planner.name}: no reference recipe (Planner(reference="
+                           "...)) to track its path with")
+    pp, plans = reference_plans(planner, corridor)
+    x_start = plans[0].x0
+
+    def ref(t):
+        xd = x_start + planner.speed * t
+        return list(planner.reference(xd, executed_path(pp, plans, xd), t))
+    length = plans[-1].x0 + pp.h - x_start
+    return ref, round(length / planner.speed - 1.0, 1)
+

@@ -151,6 +151,9 @@ class Problem:
         self.step = step
         self.discretization = discretization
         self.reference_mode = reference_mode
+        # a codegen.planning.Planner whose corridors are scenarios of this problem (chapter 3:
+        # the scenario's reference is the planned path); None for a fixed reference
+        self.planner = None
         # Solver settings chosen for this problem: a settings file (e.g. written by `tune`)
         # or {"solver", "preset", "options"}; None: the family's defaults.
         self.solver_settings: str | Path | dict | None = None
