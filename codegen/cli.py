@@ -899,7 +899,7 @@ def cmd_plan(args) -> int:
                   f"at most (median {g['absolute_median']:.1e})")
     if "tracking" in result and not args.json:
         t = result["tracking"]
-        print(f"tracking (generated C/GMRES, {t['preset']} preset, planner in the loop): MSE "
+        print(f"tracking (generated NMPC, {t['preset']} preset, planner in the loop): MSE "
               + ", ".join(f"{k} {v:.3g}" for k, v in t["mse"].items())
               + f"; largest distance to the path after {t['transient_s']:g} s "
               f"{t['max_path_error_after_transient']:.3g} m; the vehicle outside the corridor "

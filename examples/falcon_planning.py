@@ -103,6 +103,9 @@ def make_problem(name="falcon_planning", horizon=8):
             corridor, reference, x0=X0_ERROR, duration=duration,
             description=f"the planned path through the corridor {corridor!r}, 0.5 m off it "
                         "at the start"))
+    # what `nmpc-codegen tune examples/falcon_planning.py -o docs/tuned/falcon_planning.json`
+    # chose: the default's Gershgorin-shifted exact Hessian lags on this cost (docs/planning.md)
+    ocp.use_settings("../docs/tuned/falcon_planning.json")
     ocp.planner = planner
     ocp.thrust_matrix = B  # the thrusts u = B+ tau, for the plots of Figure 3.5
     return ocp

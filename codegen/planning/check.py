@@ -15,6 +15,7 @@ import numpy as np
 
 from ..build import cmake_build, folder_prefix, workspace_bytes
 from ..errors import BuildError
+from ..paths import exclusive
 from ..status import names
 from . import planner as planning
 from .emit import generate_planner
@@ -88,8 +89,9 @@ def verify_planner(pp: PlanningProblem, corridor: Corridor, root: Path,
     and each plan against IPOPT on the same problem (started from the same initial guess, and
     from the plan itself: the better is the converged reference)."""
     root = Path(root)
-    folder = generate_planner(pp, root / "generated" / pp.planner.name, force=True)
-    c = CPlanner(folder, root / "build" / pp.planner.name)
+    with exclusive(root / "build" / pp.planner.name):  # parallel checks share the cache
+        folder = generate_planner(pp, root / "generated" / pp.planner.name, force=True)
+        c = CPlanner(folder, root / "build" / pp.planner.name)
     ref = ReferencePlanner(pp)
     c_plans = planning.receding_horizon(pp, corridor, c.plan, x_start)
     py_plans = planning.receding_horizon(pp, corridor, ref.plan, x_start)

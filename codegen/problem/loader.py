@@ -23,9 +23,10 @@ def _user_error(path: Path, exc: BaseException) -> ProblemError:
     return ProblemError(f"{where}: {type(exc).__name__}" + (f": {first}" if first else ""))
 
 
-def load_module(path: str | Path):
-    """Execute a description file as a module (its folder importable while it runs); an
-    error in the user's code names the file and line, not our internals."""
+def load_module(path: str | Path, pick=None):
+    """Execute a description file as a module (its folder importable while it runs) and
+    return pick(module) (the module itself without `pick`), computed while the folder is still
+    importable; an error in the user's code names the file and line, not our internals."""
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"problem file {path}: not found")
@@ -38,26 +39,25 @@ def load_module(path: str | Path):
     try:
         try:
             spec.loader.exec_module(module)
+            return pick(module) if pick is not None else module
         except NmpcError:
             raise
         except Exception as exc:  # the user's code: say where, not our internals
             raise _user_error(path, exc) from None
     finally:
         sys.path.pop(0)
-    return module
+
+
+def _problem_of(module):
+    problem = getattr(module, "problem", None)
+    if problem is None and callable(getattr(module, "make_problem", None)):
+        problem = module.make_problem()
+    return problem
 
 
 def load_problem(path: str | Path) -> Problem:
     path = Path(path)
-    module = load_module(path)
-    problem = getattr(module, "problem", None)
-    if problem is None and callable(getattr(module, "make_problem", None)):
-        try:
-            problem = module.make_problem()
-        except NmpcError:
-            raise
-        except Exception as exc:
-            raise _user_error(path, exc) from None
+    problem = load_module(path, _problem_of)
     if not isinstance(problem, Problem):
         raise ProblemError(f"problem file {path}: define `problem = Problem(...)` (or a "
                            "function make_problem() returning one)")
