@@ -11,6 +11,16 @@ from . import spline
 from .planner import Corridor, PlanningProblem
 
 
+def _save(fig, path) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_plans(pp: PlanningProblem, corridor: Corridor, plans, path, title: str = "") -> Path:
     import matplotlib
     matplotlib.use("Agg")
@@ -38,12 +48,7 @@ def plot_plans(pp: PlanningProblem, corridor: Corridor, plans, path, title: str 
     axk.set_xlabel("x [m]")
     axk.set_ylabel("curvature [1/m]")
     axk.grid(True, alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_tracking(pp: PlanningProblem, corridor: Corridor, plans, run, path, title: str = "",
@@ -86,9 +91,4 @@ def plot_tracking(pp: PlanningProblem, corridor: Corridor, plans, run, path, tit
         axes[2].legend(loc="best", fontsize=8)
         axes[2].grid(True, alpha=0.3)
     axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
