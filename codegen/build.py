@@ -3,7 +3,9 @@ derive, emit), and compiling C with CMake."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -12,6 +14,7 @@ from pathlib import Path
 from . import emit, solvers
 from .derive import OcpFunctions
 from .errors import BuildError, UsageError
+from .paths import exclusive
 from .problem import Problem, Scenario
 from .problem.validation import check_precision, validate
 from .solvers.base import SolverFamily, c_constants
@@ -155,4 +158,33 @@ def compile_library(generated: Path, build: Path, c_compiler: str | None = None,
     lib = next(Path(build).glob(f"lib{prefix}.a"), None)
     if lib is None:
         raise BuildError(f"compiling {generated}: lib{prefix}.a not produced")
+    return lib
+
+
+def shared_library(folder: Path, single_precision: bool, root: Path) -> Path:
+    """Build (once per problem hash, source digest and precision) the folder's shared
+    library with its own CMake project, under a path of its own: a process loads one library
+    per path, so a regenerated folder is never served by the library of an earlier one."""
+    folder = Path(folder).resolve()
+    folder_prefix(folder)  # refuses a folder this tool did not write
+    meta = json.loads((folder / "metadata.json").read_text())
+    prefix = meta["problem"]
+    digest = hashlib.sha256()
+    for name in sorted(meta["files"]):  # a hand-edited folder gets its own build
+        digest.update(name.encode() + b"\0" + (folder / name).read_bytes())
+    tag = (f"{prefix}-{meta['problem_hash']}-{digest.hexdigest()[:12]}-"
+           f"{'f32' if single_precision else 'f64'}")
+    build = Path(root) / "binding" / tag
+    lib = build / f"lib{prefix}.so"
+    with exclusive(build):
+        if not lib.exists():
+            P = prefix.upper()
+            cmake_build(folder, build / "cmake", {
+                f"{P}_SHARED": "ON", f"{P}_SINGLE_PRECISION": "ON" if single_precision else "OFF",
+                f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
+                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder} for Python")
+            built = build / "cmake" / f"lib{prefix}.so"
+            if not built.exists():
+                raise UsageError(f"building {folder} for Python: lib{prefix}.so not produced")
+            os.replace(built, lib)
     return lib

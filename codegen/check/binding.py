@@ -17,16 +17,14 @@ from __future__ import annotations
 
 import ctypes
 import enum
-import hashlib
 import json
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 
 from .. import status as status_flags
-from ..build import cmake_build, folder_prefix, workspace_bytes
+from ..build import folder_prefix, shared_library, workspace_bytes
 from ..errors import UsageError
 from ..paths import exclusive
 
@@ -63,34 +61,6 @@ def _defines(folder: Path, prefix: str) -> dict[str, int]:
     text = (folder / f"{prefix}_config.h").read_text()
     pat = re.compile(rf"^#define {prefix.upper()}_(\w+) (\d+)u?\b", re.M)
     return {m.group(1): int(m.group(2)) for m in pat.finditer(text)}
-
-
-def shared_library(folder: Path, single_precision: bool, root: Path) -> Path:
-    """Build (once per problem hash, source digest and precision) the folder's shared
-    library with its own CMake project."""
-    folder = Path(folder).resolve()
-    folder_prefix(folder)  # refuses a folder this tool did not write
-    meta = json.loads((folder / "metadata.json").read_text())
-    prefix = meta["problem"]
-    digest = hashlib.sha256()
-    for name in sorted(meta["files"]):  # a hand-edited folder gets its own build
-        digest.update(name.encode() + b"\0" + (folder / name).read_bytes())
-    tag = (f"{prefix}-{meta['problem_hash']}-{digest.hexdigest()[:12]}-"
-           f"{'f32' if single_precision else 'f64'}")
-    build = Path(root) / "binding" / tag
-    lib = build / f"lib{prefix}.so"
-    with exclusive(build):
-        if not lib.exists():
-            P = prefix.upper()
-            cmake_build(folder, build / "cmake", {
-                f"{P}_SHARED": "ON", f"{P}_SINGLE_PRECISION": "ON" if single_precision else "OFF",
-                f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
-                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder} for Python")
-            built = build / "cmake" / f"lib{prefix}.so"
-            if not built.exists():
-                raise UsageError(f"building {folder} for Python: lib{prefix}.so not produced")
-            os.replace(built, lib)
-    return lib
 
 
 class Controller:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..planning.planner import PlanningProblem, executed_path, reference_plans
+from ..planning.planner import executed_path, reference_plans
 from .closed_loop import RunSettings
 from .metrics import tracking_mse
 from .verify import _harness, generated_for

@@ -182,10 +182,11 @@ def harness_support(family, problem, options, ocp, scenario,
                                       f"#include <math.h>\n"
                                       f"typedef double {p}_harness_real;\n"
                                       f"#define {p.upper()}_HARNESS_M(f) f\n#endif\n")
+    sizes = casadi_work_sizes(functions)
+    sizes["res"] = max(2, sizes["res"])  # the scenario reference's (p, pdot), wherever it is
     ctx = {**problem_context(problem, family),
            **family.harness_context(problem, options, ocp, scenario),
-           "support_sizes": {**casadi_work_sizes(functions),
-                             "res": max(2, casadi_work_sizes(functions)["res"])},
+           "support_sizes": sizes,
            "single_precision": False, "tracking": problem.tracking,
            "reference_header": f"{p}_planned_reference.h" if reference_files else None,
            "family": family.name}

@@ -6,15 +6,13 @@ from __future__ import annotations
 
 import ctypes
 import json
-import shutil
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ..build import cmake_build, folder_prefix, workspace_bytes
-from ..errors import BuildError
+from ..build import folder_prefix, shared_library, workspace_bytes
 from ..paths import exclusive
 from ..status import names
 from . import planner as planning
@@ -23,26 +21,14 @@ from .planner import Corridor, PlanningProblem, ReferencePlanner
 
 
 class CPlanner:
-    """The generated planner of `folder`, compiled under `build`."""
+    """The generated planner of `folder`, its shared library built under `root`."""
 
-    def __init__(self, folder: Path, build: Path, werror: bool = True):
-        folder, build = Path(folder), Path(build)
+    def __init__(self, folder: Path, root: Path):
+        folder = Path(folder)
         p = folder_prefix(folder)
-        cmake_build(folder, build, {f"{p.upper()}_SHARED": "ON",
-                                    f"{p.upper()}_WERROR": "ON" if werror else "OFF",
-                                    "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"},
-                    f"compiling {folder}")
-        lib = next(iter(sorted(build.glob(f"lib{p}.so*"))), None)
-        if lib is None:
-            raise BuildError(f"compiling {folder}: lib{p}.so not produced")
-        # a process loads one library per path: a copy named by the problem hash, so that a
-        # regenerated planner is never served by the library of an earlier one
-        digest = json.loads((folder / "metadata.json").read_text())["problem_hash"]
-        unique = build / f"lib{p}-{digest}.so"
-        if not unique.exists():
-            shutil.copyfile(lib, unique)
-        self.lib = ctypes.CDLL(str(unique))
-        self.ws = ctypes.create_string_buffer(workspace_bytes(folder, build))
+        lib = shared_library(folder, False, root)
+        self.lib = ctypes.CDLL(str(lib))
+        self.ws = ctypes.create_string_buffer(workspace_bytes(folder, lib.parent))
         dbl = ctypes.POINTER(ctypes.c_double)
         self._plan = getattr(self.lib, f"{p}_plan")
         self._plan.argtypes = [ctypes.c_void_p, dbl, dbl, dbl]
@@ -84,17 +70,19 @@ class CPlanner:
 
 
 def verify_planner(pp: PlanningProblem, corridor: Corridor, root: Path,
-                   x_start: float | None = None, oracle: bool = True) -> dict:
-    """The receding-horizon run of the generated C and of the Python reference, plan by plan,
-    and each plan against IPOPT on the same problem (started from the same initial guess, and
-    from the plan itself: the better is the converged reference)."""
+                   x_start: float | None = None, oracle: bool = True,
+                   python_plans: list | None = None) -> dict:
+    """The receding-horizon run of the generated C and of the Python reference (or the
+    reference's `python_plans` of the same run), plan by plan, and each plan against IPOPT on
+    the same problem (started from the same initial guess, and from the plan itself: the
+    better is the converged reference)."""
     root = Path(root)
-    with exclusive(root / "build" / pp.planner.name):  # parallel checks share the cache
+    with exclusive(root / "generated" / pp.planner.name):  # parallel checks share the cache
         folder = generate_planner(pp, root / "generated" / pp.planner.name, force=True)
-        c = CPlanner(folder, root / "build" / pp.planner.name)
-    ref = ReferencePlanner(pp)
+        c = CPlanner(folder, root)
     c_plans = planning.receding_horizon(pp, corridor, c.plan, x_start)
-    py_plans = planning.receding_horizon(pp, corridor, ref.plan, x_start)
+    py_plans = python_plans if python_plans is not None else planning.receding_horizon(
+        pp, corridor, ReferencePlanner(pp).plan, x_start)
     dev = max(float(np.max(np.abs(a.alpha - b.alpha))) / max(1.0, float(np.max(np.abs(b.alpha))))
               for a, b in zip(c_plans, py_plans))
     s_check = np.linspace(0.0, pp.planner.sensing_range, 11)
@@ -137,8 +125,8 @@ def planning_checks(problem, scenario: str, run, root: Path, tolerance: float) -
     outside the corridor, and the vehicle's (the closed loop `run`); (metrics, failures)."""
     planner = problem.planner
     corridor = planner.corridor(scenario)
-    pp = PlanningProblem(planner)
-    r = verify_planner(pp, corridor, Path(root) / "planning", oracle=False)
+    pp, plans = planning.reference_plans(planner, scenario)
+    r = verify_planner(pp, corridor, Path(root) / "planning", oracle=False, python_plans=plans)
     X, Y = run.x[:, 0], run.x[:, 1]
     a, b = corridor.span
     inside = (X >= a) & (X <= b)

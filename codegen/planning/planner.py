@@ -390,10 +390,10 @@ def sense(problem: PlanningProblem, corridor: Corridor, x0: float):
     return corridor.at(x0 + problem.s_samples)
 
 
-def receding_horizon(problem: PlanningProblem, corridor: Corridor, planner_step,
-                     x_start: float | None = None, plans: int | None = None) -> list[Plan]:
-    """Plan every h metres from x_start along the corridor: planner_step(lower, upper) ->
-    (alpha, status), Problem 1 first, Problem 2 after (the planner keeps its previous plan)."""
+def plan_starts(problem: PlanningProblem, corridor: Corridor, x_start: float | None = None,
+                plans: int | None = None) -> list[float]:
+    """Where the plans of a run start: every h from x_start (the corridor's start) while the
+    sensing range stays on the corridor (or `plans` of them)."""
     a, b = corridor.span
     x0 = a if x_start is None else x_start
     count = plans if plans is not None else int(math.floor(
@@ -401,9 +401,15 @@ def receding_horizon(problem: PlanningProblem, corridor: Corridor, planner_step,
     if count < 1:
         raise ProblemError(f"corridor: shorter than the sensing range "
                            f"({problem.planner.sensing_range:g} m) from x = {x0:g}")
+    return [x0 + k * problem.h for k in range(count)]
+
+
+def receding_horizon(problem: PlanningProblem, corridor: Corridor, planner_step,
+                     x_start: float | None = None, plans: int | None = None) -> list[Plan]:
+    """Plan every h metres from x_start along the corridor: planner_step(lower, upper) ->
+    (alpha, status), Problem 1 first, Problem 2 after (the planner keeps its previous plan)."""
     out, previous = [], None
-    for k in range(count):
-        xk = x0 + k * problem.h
+    for xk in plan_starts(problem, corridor, x_start, plans):
         lower, upper = sense(problem, corridor, xk)
         alpha, status = planner_step(lower, upper)
         out.append(Plan(xk, alpha, status, problem.violation(alpha, lower, upper, previous),
@@ -464,12 +470,13 @@ def timed_reference(planner: Planner, corridor: str) -> tuple:
     if planner.reference is None:
         raise ProblemError(f"planner {planner.name}: no reference recipe (Planner(reference="
                            "...)) to track its path with")
-    pp, plans = reference_plans(planner, corridor)
-    x_start = plans[0].x0
+    pp = PlanningProblem(planner)
+    starts = plan_starts(pp, planner.corridor(corridor))
 
-    def ref(t):
-        xd = x_start + planner.speed * t
+    def ref(t):  # plans only when a reference is built, not when the problem is declared
+        _, plans = reference_plans(planner, corridor)
+        xd = starts[0] + planner.speed * t
         return list(planner.reference(xd, executed_path(pp, plans, xd), t))
-    length = plans[-1].x0 + pp.h - x_start
+    length = starts[-1] + pp.h - starts[0]
     return ref, round(length / planner.speed - 1.0, 1)
 
