@@ -17,7 +17,8 @@ X0 = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]
 MISMATCHED = ("Mu", "Mv", "Mr", "Xu", "Yv", "Nr", "Du", "Dv", "Dr")
 
 
-def make_problem(name="falcon_dmpc", horizon=5):
+def make_ocp(name, horizon=5):
+    """The OCP of section 6.3.4 (the same as section 4.3.3's LMPC tracking), no scenarios."""
     ocp = Problem(name, sample_time=0.1, horizon=horizon, discretization="euler")
     x = ocp.states(["X", "Y", "psi", "u", "v", "r"], scale=[0.5, 0.5, 1.0, 0.2, 0.2, 0.2])
     u = ocp.inputs(["u1", "u2", "u3", "u4"], lower=-500.0, upper=500.0)
@@ -43,7 +44,11 @@ def make_problem(name="falcon_dmpc", horizon=5):
     ocp.tracking_error("X", "X", "Xd")
     ocp.tracking_error("Y", "Y", "Yd")
     ocp.tracking_error("psi", "psi", "psid")
+    return ocp
 
+
+def make_problem(name="falcon_dmpc", horizon=5):
+    ocp = make_ocp(name, horizon)
     sine = reference(lambda t: 0.5 * t, lambda t: ca.sin(0.5 * t))
     ocp.add_scenario(Scenario("dmpc-sine", sine, x0=X0, duration=40.0,
                               description="(6.36): sinusoid, nominal plant"))

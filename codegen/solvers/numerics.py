@@ -71,11 +71,16 @@ def gmres(apply, b, guess, kmax, M=None):
     return out, abs(g[used])
 
 
-def box_qp(H, g, lo, hi, s) -> np.ndarray:
-    """min 1/2 d'Hd + g'd s.t. lo < d < hi (lo < hi): Mehrotra predictor-corrector with a
-    fixed number of iterations, strictly interior iterates. `s`: qp_iterations,
-    regularization, fraction (e.g. an SqpSettings). The C solver does the same
-    operations (in its own summation order: results agree to rounding)."""
+ROW_MU_FLOOR = 1e-14
+
+
+def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
+    """min 1/2 d'Hd + g'd s.t. lo < d < hi (lo < hi) and, with row = (a, b), a'd <= b:
+    Mehrotra predictor-corrector with a fixed number of iterations, strictly interior iterates
+    in the box; the row's slack starts positive whatever the start (infeasible start: its
+    residual a'd + s_g - b shrinks by the step length each iteration). `s`: qp_iterations,
+    regularization, fraction (e.g. an SqpSettings). The C solver does the same operations (in
+    its own summation order: results agree to rounding)."""
     n = g.size
     H = H + (s.regularization * max(1.0, float(np.max(np.abs(np.diag(H)))))) * np.eye(n)
     width = hi - lo
@@ -84,29 +89,75 @@ def box_qp(H, g, lo, hi, s) -> np.ndarray:
     zl = np.full(n, scale)
     zu = np.full(n, scale)
     sl, su = d - lo, hi - d  # kept as variables: recomputing them near a bound cancels
+    if row is not None:
+        a, b = np.asarray(row[0], dtype=float), float(row[1])
+        span = float(np.abs(a) @ width)  # the range of a'd over the box
+        amax = max(float(np.max(np.abs(a))), 1e-300)
+        sg = max(b - float(a @ d), 0.05 * span, 1e-12)
+        zg = scale / amax
+        # the primal residual a'd + sg - b, kept as a variable like the box's slacks (it
+        # shrinks by (1 - step) exactly; recomputed, it is rounding noise against a tiny sg)
+        rp = float(a @ d) + sg - b
+    nc = 2 * n + (row is not None)
+    floor = 0.0  # with a row: a complementarity floor (ROW_MU_FLOOR of the first mu); the
+    # rank-one curvature zg/sg of a converged row otherwise overflows into garbage steps
     for _ in range(s.qp_iterations):
         r = H @ d + g - zl + zu
-        mu = (zl @ sl + zu @ su) / (2 * n)
+        mu = zl @ sl + zu @ su
+        if row is not None:
+            r = r + a * zg
+            mu += zg * sg
+        mu = mu / nc
+        if row is not None and floor == 0.0:
+            floor = ROW_MU_FLOOR * mu
         try:
             L = np.linalg.cholesky(H + np.diag(zl / sl + zu / su))
         except np.linalg.LinAlgError:
             return np.zeros(n)  # not positive definite (non-finite data): no step
+        if row is not None:  # the row's curvature (zg/sg) a a' by Sherman-Morrison: stable
+            w = np.linalg.solve(L.T, np.linalg.solve(L, a))  # as zg/sg grows without bound
+            denom = sg / zg + float(a @ w)
 
-        def direction(rl, ru):
+        def direction(rl, ru, rg):
             rhs = -r + rl / sl - ru / su
+            if row is not None:
+                rhs = rhs - a * ((rg + zg * rp) / sg)
             dd = np.linalg.solve(L.T, np.linalg.solve(L, rhs))
-            return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su
+            if row is None:
+                return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su, 0.0, 0.0
+            dd = dd - w * (float(a @ dd) / denom)
+            dsg = -rp - float(a @ dd)
+            return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su, dsg, (rg - zg * dsg) / sg
 
-        dd, dzl, dzu = direction(-zl * sl, -zu * su)
-        a = _max_step(sl, su, zl, zu, dd, dzl, dzu, 1.0)
-        mu_aff = ((sl + a * dd) @ (zl + a * dzl) + (su - a * dd) @ (zu + a * dzu)) / (2 * n)
-        sigma = (mu_aff / mu) ** 3
-        dd, dzl, dzu = direction(-zl * sl + sigma * mu - dd * dzl,
-                                 -zu * su + sigma * mu + dd * dzu)
-        a = _max_step(sl, su, zl, zu, dd, dzl, dzu, s.fraction)
-        d, zl, zu = d + a * dd, zl + a * dzl, zu + a * dzu
-        sl, su = sl + a * dd, su - a * dd
+        rg = -zg * sg if row is not None else 0.0
+        dd, dzl, dzu, dsg, dzg = direction(-zl * sl, -zu * su, rg)
+        al = _max_step(sl, su, zl, zu, dd, dzl, dzu, 1.0)
+        if row is not None:
+            al = _row_step(al, sg, zg, dsg, dzg, 1.0)
+        mu_aff = (sl + al * dd) @ (zl + al * dzl) + (su - al * dd) @ (zu + al * dzu)
+        if row is not None:
+            mu_aff += (sg + al * dsg) * (zg + al * dzg)
+        mu_aff = mu_aff / nc
+        target = max((mu_aff / mu) ** 3 * mu, floor)
+        if row is not None:
+            rg = -zg * sg + target - dsg * dzg
+        dd, dzl, dzu, dsg, dzg = direction(-zl * sl + target - dd * dzl,
+                                           -zu * su + target + dd * dzu, rg)
+        al = _max_step(sl, su, zl, zu, dd, dzl, dzu, s.fraction)
+        if row is not None:
+            al = _row_step(al, sg, zg, dsg, dzg, s.fraction)
+            sg, zg, rp = sg + al * dsg, zg + al * dzg, (1.0 - al) * rp
+        d, zl, zu = d + al * dd, zl + al * dzl, zu + al * dzu
+        sl, su = sl + al * dd, su - al * dd
     return d
+
+
+def _row_step(a, sg, zg, dsg, dzg, fraction) -> float:
+    """`a` shortened so that the row's slack and multiplier stay positive."""
+    for v, dv in ((sg, dsg), (zg, dzg)):
+        if dv < 0:
+            a = min(a, fraction * (-v / dv))
+    return a
 
 
 def _max_step(sl, su, zl, zu, dd, dzl, dzu, fraction) -> float:

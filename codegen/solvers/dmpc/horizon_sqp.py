@@ -93,9 +93,10 @@ class HorizonSolver:
         J = float(np.sum(ell)) + float(lN.item())
         return H, g, J
 
-    def solve(self, z0, V, Theta, lo, hi, params, weights, iterations: int):
-        """`iterations` SQP iterations from V (N x m, strictly inside lo/hi, also N x m).
-        Returns (V, cost, step norm of the last iteration)."""
+    def solve(self, z0, V, Theta, lo, hi, params, weights, iterations: int, first=None):
+        """`iterations` SQP iterations from V (N x m, strictly inside lo/hi, also N x m);
+        first = (a, b): also a'v_0 <= b on the first stage (affine: its linearization is
+        exact). Returns (V, cost, step norm of the last iteration)."""
         s = self.s
         V = np.array(V, dtype=float)
         width = hi - lo
@@ -104,7 +105,12 @@ class HorizonSolver:
         step_norm = 0.0
         for _ in range(iterations):  # iterations >= 1 (validated): J is set
             H, g, J = self._quadratic_model(z0, V, Theta, params, weights)
-            d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s)
+            row = None
+            if first is not None:
+                a = np.zeros(V.size)
+                a[:self.m] = first[0]
+                row = (a, first[1] - float(first[0] @ V[0]))
+            d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s, row)
             slope = float(g @ d)
             d = d.reshape(V.shape)
             alpha, accepted = 1.0, False
@@ -123,7 +129,7 @@ class HorizonSolver:
                 V, J = np.minimum(np.maximum(trial, lo_in), hi_in), Jt
         if self.log is not None:
             self.log.append((np.array(z0, dtype=float), Theta.copy(), lo.copy(), hi.copy(),
-                             params.copy(), weights.copy(), V.copy(), J))
+                             params.copy(), weights.copy(), V.copy(), J, first))
         return V, J, step_norm
 
 
@@ -145,16 +151,23 @@ class InstanceOracle:
             J += ell
         J += instance.terminal_value(z, Theta[N * q:], th, w)
         self.N, self.m = N, m
-        self.solver = ca.nlpsol("oracle", "ipopt", {"x": V, "f": J,
-                                                    "p": ca.vertcat(z0, Theta, th, w)},
-                                {"ipopt.print_level": 0, "print_time": False,
-                                 "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10,
-                                 "ipopt.max_iter": 500})
+        p = ca.vertcat(z0, Theta, th, w)
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
+                "ipopt.acceptable_tol": 1e-10, "ipopt.max_iter": 500}
+        self.solver = ca.nlpsol("oracle", "ipopt", {"x": V, "f": J, "p": p}, opts)
+        # with a first-stage row a'v_0 <= b (LMPC's contraction constraint), a in the data
+        a = ca.SX.sym("a", m)
+        self.row_solver = ca.nlpsol("oracle_row", "ipopt", {
+            "x": V, "f": J, "g": ca.dot(a, V[:m]), "p": ca.vertcat(p, a)}, opts)
 
     def optimum(self, entry) -> float:
-        z0, Theta, lo, hi, params, weights, V, _ = entry
+        z0, Theta, lo, hi, params, weights, V, _, first = entry
         p = np.concatenate([z0, Theta.ravel(), params, weights])
-        sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())
+        if first is None:
+            sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())
+        else:
+            sol = self.row_solver(x0=V.ravel(), p=np.concatenate([p, first[0]]),
+                                  lbx=lo.ravel(), ubx=hi.ravel(), lbg=-np.inf, ubg=first[1])
         return float(sol["f"])
 
 

@@ -8,13 +8,15 @@ from ...errors import ProblemError, UsageError
 from ..base import setting, validate_settings
 from .horizon_sqp import SqpSettings
 
-CONTROLLERS = ("nmpc", "dmpc", "mdmpc", "bsc")
+CONTROLLERS = ("nmpc", "dmpc", "mdmpc", "bsc", "lmpc")
 
 
 @dataclass(frozen=True)
 class DmpcOptions:
-    controller: str = setting("dmpc", "centralized NMPC, parallel DMPC, sequential mDMPC, or "
-                              "the auxiliary law alone", kind="choice", choices=CONTROLLERS)
+    controller: str = setting("dmpc", "centralized NMPC, parallel DMPC, sequential mDMPC, "
+                              "the auxiliary law alone, or Lyapunov-based MPC (the centralized "
+                              "NMPC with the contraction constraint)", kind="choice",
+                              choices=CONTROLLERS)
     sqp_iterations: int = setting(2, "SQP iterations per subproblem (or centralized) update",
                                   kind="integer", minimum=1, c="SQP_ITERATIONS")
     init_iterations: int = setting(20, "SQP iterations of the centralized solve at init",
@@ -43,7 +45,7 @@ class DmpcOptions:
             raise UsageError(f"controller {self.controller!r}: choose one of "
                              + ", ".join(CONTROLLERS))
         validate_settings(self)
-        if self.controller in ("mdmpc", "bsc") and problem.auxiliary is None:
+        if self.controller in ("mdmpc", "bsc", "lmpc") and problem.auxiliary is None:
             raise ProblemError(f"controller {self.controller}: needs an auxiliary law "
                                "(problem.set_auxiliary_law(law, lyapunov))")
         return self

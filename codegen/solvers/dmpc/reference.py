@@ -13,6 +13,11 @@ Per update at t_k with the measured x:
       c_j (tau_j - h_j) + sum_{i<j} c_i (tau_i - h_i) <= 0,   c = (df/dtau)^T dV/dx
   (6.30e-6.32e) at the measured state; when no force inside the bound satisfies it, the force
   is fixed at the bound that comes closest and the update reports CONTRACTION_RELAXED;
+- lmpc: the centralized instance with the contraction constraint (4.32e) on its first input,
+  dV/dx f(x, u_0) <= dV/dx f(x, h): c'(B u_0 - h) <= 0, one affine row a'u_0 <= b with
+  a = B'c, b = c'h at the measured state; when the box leaves no u_0 (or too thin a sliver,
+  1e-3 of the row's range over the box) that satisfies it, b is raised to the nearest that
+  does and the update reports CONTRACTION_RELAXED;
 - bsc: tau = h(x, p, pdot) saturated to |tau_j| <= tau_max (LAW_SATURATED when it was).
 The input applied is u = B^+ tau_0; |tau_j| <= tau_max = u_max / ||B^+||_inf keeps |u| <= u_max.
 Initialization: the centralized instance solved from zero with more iterations; its forces
@@ -64,7 +69,7 @@ class DistributedController:
         self.U = np.zeros((self.N, self.nu))    # centralized solution (nmpc, init)
         self.T = np.zeros((self.N, self.nf))    # forces over the horizon (distributed)
         self.residual_norm = math.nan
-        self.relaxed = 0                        # mdmpc: contraction constraints relaxed so far
+        self.relaxed = 0                        # mdmpc, lmpc: contraction constraints relaxed
 
     # ---- runtime settings ------------------------------------------------------------------
     def set_parameter(self, index: int, value: float) -> int:
@@ -109,23 +114,25 @@ class DistributedController:
         if self.kind == "bsc":
             return self._bsc(x, P, Pdot)
         lo, hi = self._box(self.u_lo, self.u_hi)
+        first, status = self._first_stage(x, P, Pdot)
         U, J, step = self.central.solve(x, np.zeros((self.N, self.nu)), P, lo, hi,
-                                        self.params, self.weights, self.opts.init_iterations)
+                                        self.params, self.weights, self.opts.init_iterations,
+                                        first)
         if not np.all(np.isfinite(U)):
             self.initialized = False
             return np.zeros(self.nu), DIVERGED
         self.U = U
         self.T = self.U @ self.B.T
         self.residual_norm = step
-        if self.kind == "nmpc":
-            return self._output(self.U[0]), OK
+        if self.kind in ("nmpc", "lmpc"):
+            return self._output(self.U[0]), status
         return self._distributed(x, P, Pdot, shift=False)
 
     def update(self, t: float, x) -> tuple[np.ndarray, int]:
         x = np.array(x, dtype=float)
         if not self.initialized:
             return np.zeros(self.nu), NOT_INITIALIZED
-        u_prev = self._output(self.U[0]) if self.kind == "nmpc" else \
+        u_prev = self._output(self.U[0]) if self.kind in ("nmpc", "lmpc") else \
             self._output(self.T[0], forces=True)
         if not (np.all(np.isfinite(x)) and math.isfinite(t)):
             return u_prev, NONFINITE_INPUT
@@ -137,15 +144,16 @@ class DistributedController:
         self.t_prev = t
         if self.kind == "bsc":
             return self._bsc(x, P, Pdot)
-        if self.kind == "nmpc":
+        if self.kind in ("nmpc", "lmpc"):
             lo, hi = self._box(self.u_lo, self.u_hi)
             warm = np.vstack([self.U[1:], self.U[-1:]])
+            first, status = self._first_stage(x, P, Pdot)
             U, J, step = self.central.solve(x, warm, P, lo, hi, self.params, self.weights,
-                                            self.opts.sqp_iterations)
+                                            self.opts.sqp_iterations, first)
             if not np.all(np.isfinite(U)):
-                return u_prev, DIVERGED
+                return u_prev, status | DIVERGED
             self.U, self.residual_norm = U, step
-            return self._output(U[0]), OK
+            return self._output(U[0]), status
         return self._distributed(x, P, Pdot, shift=True)
 
     def _output(self, v, forces: bool = False) -> np.ndarray:
@@ -155,6 +163,25 @@ class DistributedController:
         margin = self.opts.margin * (self.u_hi - self.u_lo)
         inside = np.minimum(np.maximum(u, self.u_lo + margin), self.u_hi - margin)
         return np.where(np.isfinite(u), inside, 0.0)
+
+    def _first_stage(self, x, P, Pdot):
+        """LMPC's contraction row (a, b) on u_0 and the status (None, OK for nmpc)."""
+        if self.kind != "lmpc":
+            return None, OK
+        h, c = (np.array(v).ravel() for v in self._aux(x, P[0], Pdot[0], self.params))
+        self.contraction_data = (h, c)
+        a, b = self.B.T @ c, float(c @ h)
+        margin = self.opts.margin * (self.u_hi - self.u_lo)  # the solve's inset box
+        lo, hi = self.u_lo + margin, self.u_hi - margin
+        span = float(np.abs(a) @ (hi - lo))
+        if not span > 0.0:  # dV/dx f independent of u (on the reference): nothing to bound
+            return None, OK
+        least = float(np.minimum(a * lo, a * hi).sum())  # smallest a'u_0 in the box
+        needed = least + 1e-3 * span
+        if b >= needed:
+            return (a, b), OK
+        self.relaxed += 1
+        return (a, needed), CONTRACTION_RELAXED
 
     def _bsc(self, x, P, Pdot):
         h, _ = self._aux(x, P[0], Pdot[0], self.params)
