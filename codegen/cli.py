@@ -575,7 +575,10 @@ def cmd_verify(args) -> int:
               f"({report['solver']}, {report['preset']} preset), {report['steps']} samples")
         print(f"  replay: max relative deviation of U {report['max_rel_step_dev']:.3g}")
         checked = "" if report["closed_loop_checked"] else \
-            " (not checked: the run lost track, rounding differences may grow)"
+            " (not checked: the run lost track, rounding differences may grow)" \
+            if report["closed_loop_sensitivity"] is None else \
+            (" (not checked: the loop itself amplifies a start moved by 1e-14 to "
+             f"{report['closed_loop_sensitivity']:.3g}; the replay compares C and Python)")
         print(f"  closed loop: states {report['max_rel_state_dev']:.3g}, inputs "
               f"{report['max_rel_input_dev']:.3g}{checked}")
         _print_metrics(report, "  C run")

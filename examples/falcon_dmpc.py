@@ -9,7 +9,8 @@ weight their force by R_tau = 1e-4 (the thrusters' weight, the dissertation's r_
 """
 
 import casadi as ca
-from falcon_model import B, TABLE_2_1, backstepping_law, dynamics, lyapunov_v2, reference
+from falcon_model import (B, TABLE_2_1, backstepping_law, dynamics, lyapunov_pd, lyapunov_v2,
+                          pd_law, reference)
 
 from codegen import Problem, Scenario
 
@@ -17,16 +18,18 @@ X0 = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]
 MISMATCHED = ("Mu", "Mv", "Mr", "Xu", "Yv", "Nr", "Du", "Dv", "Dr")
 
 
-def make_ocp(name, horizon=5):
-    """The OCP of section 6.3.4 (the same as section 4.3.3's LMPC tracking), no scenarios."""
+def make_ocp(name, horizon=5, Q=(1e5, 1e5, 1e3, 1e2, 1e2, 1e2), R=(1e-4,) * 4,
+             P=(1e3, 1e3, 1e2, 10, 10, 10), auxiliary="backstepping"):
+    """The OCP of section 6.3.4 (the same as section 4.3.3's LMPC tracking), no scenarios;
+    auxiliary: "backstepping" (4.43) with V2 (4.39), or "pd" (4.4) with (4.6)."""
     ocp = Problem(name, sample_time=0.1, horizon=horizon, discretization="euler")
     x = ocp.states(["X", "Y", "psi", "u", "v", "r"], scale=[0.5, 0.5, 1.0, 0.2, 0.2, 0.2])
     u = ocp.inputs(["u1", "u2", "u3", "u4"], lower=-500.0, upper=500.0)
     p = {name: ocp.parameter(name, value) for name, value in TABLE_2_1.items()}
     w = ocp.disturbances(["w_u", "w_v", "w_r"])
-    Q = ocp.weight("Q", [1e5, 1e5, 1e3, 1e2, 1e2, 1e2])
-    R = ocp.weight("R", [1e-4] * 4)
-    P = ocp.weight("P", [1e3, 1e3, 1e2, 10, 10, 10])
+    Q = ocp.weight("Q", list(Q))
+    R = ocp.weight("R", list(R))
+    P = ocp.weight("P", list(P))
     R_tau = ocp.weight("R_tau", [1e-4] * 3)
     ref = ocp.references(["Xd", "Yd", "psid", "ud", "vd", "rd"], angles=["psid"])
 
@@ -39,8 +42,11 @@ def make_ocp(name, horizon=5):
     ocp.add_subsystem("surge", force="Fu", states=["u"])
     ocp.add_subsystem("sway", force="Fv", states=["v"])
     ocp.add_subsystem("yaw", force="Fr", states=["r"])
-    ocp.set_auxiliary_law(backstepping_law(p, x, ref, ocp.reference_rates()),
-                          lyapunov=lyapunov_v2(p, x, ref))
+    if auxiliary == "backstepping":
+        ocp.set_auxiliary_law(backstepping_law(p, x, ref, ocp.reference_rates()),
+                              lyapunov=lyapunov_v2(p, x, ref))
+    else:
+        ocp.set_auxiliary_law(pd_law(p, x, ref), lyapunov=lyapunov_pd(p, x, ref))
     ocp.tracking_error("X", "X", "Xd")
     ocp.tracking_error("Y", "Y", "Yd")
     ocp.tracking_error("psi", "psi", "psid")

@@ -1,6 +1,7 @@
 """The Saab SeaEye Falcon in the local level plane (dissertation chapter 2), shared by the
 Falcon examples: Table 2.1, the model (2.32)/(2.34), the reference augmentation (6.3) and the
-backstepping tracking law (4.33)-(4.43) with its Lyapunov function V2 (4.39)."""
+backstepping tracking law (4.33)-(4.43) with its Lyapunov function V2 (4.39), and the nonlinear
+PD positioning law (4.4)-(4.5) with its Lyapunov function (4.6)."""
 
 import casadi as ca
 
@@ -97,3 +98,22 @@ def backstepping_law(p, x, ref, ref_rate, Kp=1.0, Kd=1.0):
     tau = (M @ nu_r_dot + coriolis(p, nu) @ nu_r + damping(p, nu) @ nu_r
            - R.T @ (Kp * eta_err) - R.T @ (Kd * s))
     return [tau[i] for i in range(3)]
+
+
+def pd_law(p, x, ref, Kp=10.0, Kd=10.0):
+    """The nonlinear PD positioning law (4.4)-(4.5): tau = g(eta) - R^T(psi) (Kp eta~ +
+    Kd eta'), eta' = R(psi) v; g = 0 for the Falcon. Returns tau (3 entries)."""
+    ref = ca.vertcat(*ref)
+    eta_err = ca.vertcat(x[0], x[1], x[2]) - ref[0:3]
+    R = rotation(x[2])
+    tau = -R.T @ (Kp * eta_err + Kd * (R @ ca.vertcat(x[3], x[4], x[5])))
+    return [tau[i] for i in range(3)]
+
+
+def lyapunov_pd(p, x, ref, Kp=10.0):
+    """V of (4.6): 1/2 v^T M v + 1/2 eta~^T Kp eta~."""
+    ref = ca.vertcat(*ref)
+    eta_err = ca.vertcat(x[0], x[1], x[2]) - ref[0:3]
+    nu = ca.vertcat(x[3], x[4], x[5])
+    M = ca.diag(ca.vertcat(p["Mu"], p["Mv"], p["Mr"]))
+    return 0.5 * ca.dot(nu, M @ nu) + 0.5 * Kp * ca.dot(eta_err, eta_err)

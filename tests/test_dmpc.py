@@ -172,7 +172,7 @@ int main(void) {
 
 
 def test_generation_is_byte_identical_and_warning_free(falcon_dmpc, tmp_path):
-    for controller in ("nmpc", "dmpc", "mdmpc", "bsc"):
+    for controller in ("nmpc", "dmpc", "mdmpc", "bsc", "lmpc"):
         a = build.generate(falcon_dmpc, tmp_path / f"a-{controller}", solver="dmpc",
                            controller=controller)
         b = build.generate(falcon_dmpc, tmp_path / f"b-{controller}", solver="dmpc",
@@ -207,7 +207,7 @@ def test_cli_controller_choice_and_errors(build_root):
     assert bad.returncode != 0 and "report dmpc" in bad.stderr
 
 
-@pytest.mark.parametrize("controller", ["nmpc", "dmpc", "mdmpc", "bsc"])
+@pytest.mark.parametrize("controller", ["nmpc", "dmpc", "mdmpc", "bsc", "lmpc"])
 def test_fuzzed_api_under_sanitizers(falcon_dmpc, build_root, tmp_path, controller):
     """The seeded random driver: NaN/Inf/huge states, parameters and weights, times going
     back, arbitrary solver states; the input stays finite and inside the bounds."""

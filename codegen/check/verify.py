@@ -120,6 +120,11 @@ def run_c(generated: build.Generated, settings: RunSettings, root: Path) -> Traj
         return h.closed_loop(settings, work)
 
 
+# verify's probe of a closed loop's own sensitivity: the start moved by this (relative, and
+# absolute on zero entries), about a hundred roundings of double precision
+SENSITIVITY_PROBE = 1e-14
+
+
 def verify(problem: Problem, scenario: str | None = None, preset: str | None = None,
            duration: float | None = None, x0=None, tolerance: float = DEFAULT_TOLERANCE,
            root: Path | None = None, solver: str | None = None, progress=None,
@@ -146,6 +151,16 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
     input_dev = max_rel_dev(c.u, py.u)
     c_summary, py_summary = run_summary(pr, c), run_summary(pr, py)
     closed_loop_checked = py_summary["tracked"]
+    sensitivity = None
+    if closed_loop_checked and not max(state_dev, input_dev) <= tolerance:
+        # is the deviation the loop's own? the Python reference against itself from a start
+        # moved by SENSITIVITY_PROBE (relative): a loop that amplifies that beyond the
+        # tolerance amplifies rounding too, and only the replay can compare C and Python
+        probe = RunSettings(**{**vars(settings), "x0": settings.x0 * (1.0 + SENSITIVITY_PROBE)
+                               + SENSITIVITY_PROBE})
+        moved = simulate(pr, generated.controller(), probe, generated.ocp)
+        sensitivity = max_rel_dev(moved.x, py.x)
+        closed_loop_checked = not sensitivity > tolerance
     failures = []
     if not step_dev <= tolerance:
         failures.append(f"replay: U deviates by {step_dev:.3g} relative (> {tolerance:g})")
@@ -153,6 +168,8 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         failures.append(f"closed loop: states deviate by {state_dev:.3g}, inputs by "
                         f"{input_dev:.3g} relative (> {tolerance:g})")
     extra, runs = {}, {"C": c, "Python": py}
+    extra.update(generated.family.run_checks(pr, generated.options, generated.ocp,
+                                             generated.scenario, c))
     if oracle is not None:
         from .oracle import quality
         extra = quality(generated, settings, c, oracle, progress)
@@ -168,7 +185,8 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         "x0": [float(v) for v in settings.x0], "reference_mode": pr.reference_mode,
         "max_rel_step_dev": step_dev, "max_rel_step_rate_dev": step_rate_dev,
         "max_rel_state_dev": state_dev, "max_rel_input_dev": input_dev,
-        "closed_loop_checked": closed_loop_checked, "tolerance": tolerance,
+        "closed_loop_checked": closed_loop_checked, "closed_loop_sensitivity": sensitivity,
+        "tolerance": tolerance,
         **c_summary, "python": py_summary,
         "passed": not failures, "failures": failures,
         "generated": str(generated.path), "c_csv": c.meta.get("csv"), **extra,

@@ -577,6 +577,10 @@ class Problem:
     def dist_sym(self): return stack(s for _, s in self._dists)
     @property
     def ref_rate_sym(self):
+        # the same symbols on every call (a law that uses no rate still shares them with the
+        # functions built around it, e.g. the distributed solvers' tau_d)
+        if not self._ref_rates and self._refs:
+            self._ref_rates = [ca.SX.sym(f"{r.name}_rate") for r, _ in self._refs]
         return stack(self._ref_rates) if self._ref_rates else ca.SX.sym("p_rate", self.nref)
 
     fallback = property(lambda self: self._fallback)

@@ -231,6 +231,11 @@ class SolverFamily:
         """What defines the OCP this solver approximates beyond the problem (for the oracle)."""
         return {}
 
+    def run_checks(self, problem, options, ocp, scenario, run) -> dict:
+        """Properties of a closed-loop run that only this solver defines (verify adds them to
+        its report); empty if none."""
+        return {}
+
     # ---- the Python reference and the generated files -------------------------------------
     def controller(self, problem, options, ocp, scenario):
         """The Python reference controller (init/update/..., same operations as the C)."""

@@ -71,7 +71,7 @@ def gmres(apply, b, guess, kmax, M=None):
     return out, abs(g[used])
 
 
-ROW_MU_FLOOR = 1e-14
+ROW_MU_FLOOR = 1e-10
 
 
 def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
@@ -99,8 +99,10 @@ def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
         # shrinks by (1 - step) exactly; recomputed, it is rounding noise against a tiny sg)
         rp = float(a @ d) + sg - b
     nc = 2 * n + (row is not None)
-    floor = 0.0  # with a row: a complementarity floor (ROW_MU_FLOOR of the first mu); the
-    # rank-one curvature zg/sg of a converged row otherwise overflows into garbage steps
+    floor = 0.0
+    # with a row: a complementarity floor (ROW_MU_FLOOR of the first mu), and once mu is at
+    # it the iterate stays: at a degenerate vertex (a tiny box side and the row active) the
+    # steps past convergence are rounding-driven and can throw a converged point away
     for _ in range(s.qp_iterations):
         r = H @ d + g - zl + zu
         mu = zl @ sl + zu @ su
@@ -110,6 +112,8 @@ def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
         mu = mu / nc
         if row is not None and floor == 0.0:
             floor = ROW_MU_FLOOR * mu
+        if row is not None and not mu > floor:
+            continue  # converged to the floor: the iterate stays (the C computes, discards)
         try:
             L = np.linalg.cholesky(H + np.diag(zl / sl + zu / su))
         except np.linalg.LinAlgError:

@@ -66,7 +66,9 @@ def verification_table(problem: Problem, scenarios: list[str], horizons: list[in
         rows.append([
             sc, str(N), "x_d(0)" if x0 else "scenario x0", fmt(r["max_rel_step_dev"]),
             fmt(max(r["max_rel_state_dev"], r["max_rel_input_dev"]))
-            + ("" if r["closed_loop_checked"] else " (lost: not checked)"),
+            + ("" if r["closed_loop_checked"] else " (lost: not checked)"
+               if r["closed_loop_sensitivity"] is None else " (the loop amplifies rounding: "
+               "not checked)"),
             "yes" if r["tracked"] else "**no**", *[fmt(r["mse"][lab]) for lab in labels],
             fmt(r["max_residual"]), str(r["status_counts"].get("barrier_clipped", 0)),
             "pass" if r["passed"] else "**FAIL**"])

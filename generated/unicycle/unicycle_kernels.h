@@ -264,33 +264,60 @@ static inline void cholesky_solve(const real *L, int n, real *x)
 }
 
 /* ---- box-constrained QP by a fixed-iteration interior point (Mehrotra) ------------------- */
-/* min 1/2 d'Hd + g'd s.t. lo < d < hi (codegen/solvers/numerics.py box_qp). */
+/* min 1/2 d'Hd + g'd s.t. lo < d < hi and, if a is set, a'd <= b (codegen/solvers/numerics.py
+ * box_qp). */
 #define BOX_QP_START_INSET R(0.05)  /* the start lies this fraction of the box inside */
 #define BOX_QP_SCALE_FLOOR R(1e-12) /* smallest initial multiplier */
+#define BOX_QP_ROW_MU_FLOOR R(1e-10) /* with a row: complementarity floor (of the first mu) */
 
 typedef struct {
     int n;
     real *H, *K, *g;                        /* n x n row-major, Cholesky factor, gradient */
     real *d, *zl, *zu, *sl, *su;            /* the step, multipliers, slacks */
     real *r, *rl, *ru, *dd, *dzl, *dzu;     /* residuals and directions */
+    const real *a;                          /* the row a'd <= b, or null */
+    real b;
+    real *w;                                /* with a row: K^-1 a (n) */
 } box_qp_ws;
 
-/* Newton direction of the box QP for complementarity targets rl, ru. */
-static inline void box_qp_direction(const box_qp_ws *q)
+/* The row's scalars: slack, multiplier, primal residual a'd + sg - b (kept as a variable:
+ * recomputed, it is rounding noise against a tiny slack), Sherman-Morrison denominator,
+ * complementarity target and directions. */
+typedef struct {
+    real sg, zg, rp, denom, rg, dsg, dzg;
+} box_qp_row;
+
+/* Newton direction of the box QP for complementarity targets rl, ru (and row->rg); the
+ * row's curvature (zg/sg) a a' enters by Sherman-Morrison, stable however large it grows. */
+static inline void box_qp_direction(const box_qp_ws *q, box_qp_row *row)
 {
     const int n = q->n;
     int i;
     for (i = 0; i < n; ++i) {
         q->dd[i] = -q->r[i] + q->rl[i] / q->sl[i] - q->ru[i] / q->su[i];
     }
+    if (row) {
+        const real c = (row->rg + row->zg * row->rp) / row->sg;
+        for (i = 0; i < n; ++i) {
+            q->dd[i] -= q->a[i] * c;
+        }
+    }
     cholesky_solve(q->K, n, q->dd);
+    if (row) {
+        real f = dot(q->a, q->dd, n) / row->denom;
+        for (i = 0; i < n; ++i) {
+            q->dd[i] -= q->w[i] * f;
+        }
+        row->dsg = -row->rp - dot(q->a, q->dd, n);
+        row->dzg = (row->rg - row->zg * row->dsg) / row->sg;
+    }
     for (i = 0; i < n; ++i) {
         q->dzl[i] = (q->rl[i] - q->zl[i] * q->dd[i]) / q->sl[i];
         q->dzu[i] = (q->ru[i] + q->zu[i] * q->dd[i]) / q->su[i];
     }
 }
 
-static inline real box_qp_max_step(const box_qp_ws *q, real fraction)
+static inline real box_qp_max_step(const box_qp_ws *q, const box_qp_row *row, real fraction)
 {
     real a = R(1.0);
     int i;
@@ -312,16 +339,31 @@ static inline real box_qp_max_step(const box_qp_ws *q, real fraction)
             a = s < a ? s : a;
         }
     }
+    if (row) {
+        if (row->dsg < R(0.0)) {
+            const real s = fraction * (-row->sg / row->dsg);
+            a = s < a ? s : a;
+        }
+        if (row->dzg < R(0.0)) {
+            const real s = fraction * (-row->zg / row->dzg);
+            a = s < a ? s : a;
+        }
+    }
     return a;
 }
 
 /* The step in q->d after `iterations` Mehrotra predictor-corrector iterations (strictly
- * interior iterates; lo < hi). A matrix that is not positive definite gives d = 0. */
+ * interior iterates in the box; the row's slack starts positive whatever d: an infeasible
+ * start whose residual shrinks by the step length; lo < hi; a row with a != 0). A matrix that
+ * is not positive definite gives d = 0. */
 static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, int iterations,
                           real fraction, real regularization)
 {
     const int n = q->n;
-    real diag = R(1.0), scale = BOX_QP_SCALE_FLOOR, reg;
+    real diag = R(1.0), scale = BOX_QP_SCALE_FLOOR, reg, floor = R(0.0);
+    box_qp_row rw = {R(0.0), R(0.0), R(0.0), R(0.0), R(0.0), R(0.0), R(0.0)};
+    box_qp_row *row = q->a ? &rw : 0;
+    const real nc = (real)(2 * n + (row ? 1 : 0));
     int i, j, it;
     for (i = 0; i < n; ++i) {
         const real h = q->H[i * n + i] < R(0.0) ? -q->H[i * n + i] : q->H[i * n + i];
@@ -348,8 +390,24 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
         q->sl[i] = q->d[i] - lo[i];
         q->su[i] = hi[i] - q->d[i];
     }
+    if (row) {
+        real span = R(0.0), amax = R(0.0), ad = R(0.0), gap;
+        for (i = 0; i < n; ++i) {
+            const real ai = q->a[i] < R(0.0) ? -q->a[i] : q->a[i];
+            span += ai * (hi[i] - lo[i]);
+            amax = ai > amax ? ai : amax;
+            ad += q->a[i] * q->d[i];
+        }
+        gap = q->b - ad;
+        rw.sg = BOX_QP_START_INSET * span;
+        rw.sg = gap > rw.sg ? gap : rw.sg;
+        rw.sg = rw.sg > BOX_QP_SCALE_FLOOR ? rw.sg : BOX_QP_SCALE_FLOOR;
+        rw.zg = scale / amax;
+        rw.rp = ad + rw.sg - q->b;
+    }
     for (it = 0; it < iterations; ++it) {
-        real mu = R(0.0), mu_aff = R(0.0), a, sigma;
+        real mu = R(0.0), mu_aff = R(0.0), a, sigma, target;
+        int frozen;
         for (i = 0; i < n; ++i) {
             real s = q->g[i] - q->zl[i] + q->zu[i];
             for (j = 0; j < n; ++j) {
@@ -358,7 +416,20 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             q->r[i] = s + reg * q->d[i];
             mu += q->zl[i] * q->sl[i] + q->zu[i] * q->su[i];
         }
-        mu = mu / R(2 * n);
+        if (row) {
+            for (i = 0; i < n; ++i) {
+                q->r[i] += q->a[i] * rw.zg;
+            }
+            mu += rw.zg * rw.sg;
+        }
+        mu = mu / nc;
+        if (row && floor == R(0.0)) {
+            floor = BOX_QP_ROW_MU_FLOOR * mu;
+        }
+        /* with a row, once mu is at the floor the iterate stays (numerics.py: steps past
+         * convergence at a degenerate vertex are rounding-driven); computed all the same,
+         * so that the time does not depend on the data */
+        frozen = row && !(mu > floor);
         for (i = 0; i < n; ++i) {
             for (j = 0; j < n; ++j) {
                 q->K[i * n + j] = q->H[i * n + j];
@@ -366,33 +437,60 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             q->K[i * n + i] += reg + q->zl[i] / q->sl[i] + q->zu[i] / q->su[i];
         }
         if (!cholesky(q->K, n)) {
+            if (frozen) {
+                continue;
+            }
             fill(q->d, R(0.0), n);  /* not positive definite (non-finite data): no step */
             return;
+        }
+        if (row) {
+            copy(q->w, q->a, n);
+            cholesky_solve(q->K, n, q->w);
+            rw.denom = rw.sg / rw.zg + dot(q->a, q->w, n);
+            rw.rg = -rw.zg * rw.sg;
         }
         for (i = 0; i < n; ++i) {
             q->rl[i] = -q->zl[i] * q->sl[i];
             q->ru[i] = -q->zu[i] * q->su[i];
         }
-        box_qp_direction(q);
-        a = box_qp_max_step(q, R(1.0));
+        box_qp_direction(q, row);
+        a = box_qp_max_step(q, row, R(1.0));
         for (i = 0; i < n; ++i) {
             mu_aff += (q->sl[i] + a * q->dd[i]) * (q->zl[i] + a * q->dzl[i]) +
                       (q->su[i] - a * q->dd[i]) * (q->zu[i] + a * q->dzu[i]);
         }
-        mu_aff = mu_aff / R(2 * n);
-        sigma = (mu_aff / mu) * (mu_aff / mu) * (mu_aff / mu);
-        for (i = 0; i < n; ++i) {
-            q->rl[i] = -q->zl[i] * q->sl[i] + sigma * mu - q->dd[i] * q->dzl[i];
-            q->ru[i] = -q->zu[i] * q->su[i] + sigma * mu + q->dd[i] * q->dzu[i];
+        if (row) {
+            mu_aff += (rw.sg + a * rw.dsg) * (rw.zg + a * rw.dzg);
         }
-        box_qp_direction(q);
-        a = box_qp_max_step(q, fraction);
+        mu_aff = mu_aff / nc;
+        sigma = (mu_aff / mu) * (mu_aff / mu) * (mu_aff / mu);
+        target = sigma * mu;
+        if (target < floor) {
+            target = floor;
+        }
+        if (row) {
+            rw.rg = -rw.zg * rw.sg + target - rw.dsg * rw.dzg;
+        }
+        for (i = 0; i < n; ++i) {
+            q->rl[i] = -q->zl[i] * q->sl[i] + target - q->dd[i] * q->dzl[i];
+            q->ru[i] = -q->zu[i] * q->su[i] + target + q->dd[i] * q->dzu[i];
+        }
+        box_qp_direction(q, row);
+        if (frozen) {
+            continue;
+        }
+        a = box_qp_max_step(q, row, fraction);
         for (i = 0; i < n; ++i) {
             q->d[i] += a * q->dd[i];
             q->zl[i] += a * q->dzl[i];
             q->zu[i] += a * q->dzu[i];
             q->sl[i] += a * q->dd[i];
             q->su[i] -= a * q->dd[i];
+        }
+        if (row) {
+            rw.sg += a * rw.dsg;
+            rw.zg += a * rw.dzg;
+            rw.rp = (R(1.0) - a) * rw.rp;
         }
     }
 }

@@ -13,7 +13,7 @@ from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
 from .options import CONTROLLERS, DmpcOptions
-from .reference import DistributedController
+from .reference import DistributedController, contraction_check
 
 __all__ = ["FAMILY", "CONTROLLERS", "DmpcOptions", "DistributedController"]
 
@@ -30,7 +30,11 @@ class DmpcFamily(SolverFamily):
                           "problem, reported by `nmpc-codegen report dmpc`")
     reports = {"dmpc": ("codegen.studies.dmpc_tables:dmpc_report",
                         "the distributed solvers' Tables 6.4/6.5 (MSE, time per update, mDMPC "
-                        "relaxations, suboptimality against IPOPT)", ("no_timing",))}
+                        "relaxations, suboptimality against IPOPT)", ("no_timing",)),
+               "lmpc": ("codegen.studies.lmpc_tables:lmpc_report",
+                        "Lyapunov-based MPC against Tables 4.1/4.2 (backstepping, LMPC, the "
+                        "exact LMPC by IPOPT, contraction at every sample, suboptimality)",
+                        ("no_timing",))}
 
     def priority(self, problem: Problem) -> int:
         return 2 if problem.allocation is not None else 0
@@ -63,6 +67,14 @@ class DmpcFamily(SolverFamily):
 
     def solution_size(self, problem, options) -> int:
         return problem.N * (problem.nu + problem.nforce)  # all of it: U, then T
+
+    def run_checks(self, problem, options, ocp, scenario, run) -> dict:
+        """LMPC and mDMPC: the contraction constraint at every sample of the run, as applied:
+        dV/dx f(x_k, u_k) - dV/dx f(x_k, h(x_k)) = c'(B u_k - h) (f is affine in tau)."""
+        if options.controller not in ("lmpc", "mdmpc"):
+            return {}
+        return {"contraction": contraction_check(self.controller(problem, options, ocp,
+                                                                 scenario), run)}
 
     def controller(self, problem, options, ocp, scenario):
         ref = ocp.reference(scenario, f"{problem.name}_reference")

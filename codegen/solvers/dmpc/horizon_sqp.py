@@ -102,6 +102,8 @@ class HorizonSolver:
         width = hi - lo
         lo_in, hi_in = lo + s.margin * width, hi - s.margin * width
         V = np.minimum(np.maximum(V, lo_in), hi_in)
+        if first is not None:
+            V[0] = _onto_row(V[0], first, lo_in[0], hi_in[0])
         step_norm = 0.0
         for _ in range(iterations):  # iterations >= 1 (validated): J is set
             H, g, J = self._quadratic_model(z0, V, Theta, params, weights)
@@ -129,8 +131,21 @@ class HorizonSolver:
                 V, J = np.minimum(np.maximum(trial, lo_in), hi_in), Jt
         if self.log is not None:
             self.log.append((np.array(z0, dtype=float), Theta.copy(), lo.copy(), hi.copy(),
-                             params.copy(), weights.copy(), V.copy(), J, first))
+                             params.copy(), weights.copy(), V.copy(), first, J))
         return V, J, step_norm
+
+
+def _onto_row(v, first, lo, hi):
+    """v moved toward the box corner that minimizes a'v until a'v <= b (a feasible start for
+    the SQP: every step of a feasible QP then keeps the row, the box being convex); v itself
+    if it satisfies the row or the corner does not."""
+    a, b = first
+    corner = np.where(a > 0.0, lo, hi)
+    av, ac = float(a @ v), float(a @ corner)
+    if not (av > b and ac < av):
+        return v
+    t = min((av - b) / (av - ac), 1.0)
+    return v + t * (corner - v)
 
 
 class InstanceOracle:
@@ -161,7 +176,7 @@ class InstanceOracle:
             "x": V, "f": J, "g": ca.dot(a, V[:m]), "p": ca.vertcat(p, a)}, opts)
 
     def optimum(self, entry) -> float:
-        z0, Theta, lo, hi, params, weights, V, _, first = entry
+        z0, Theta, lo, hi, params, weights, V, first, _ = entry
         p = np.concatenate([z0, Theta.ravel(), params, weights])
         if first is None:
             sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())

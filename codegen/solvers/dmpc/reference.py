@@ -272,3 +272,27 @@ class DistributedController:
         return np.concatenate([self.U.ravel(), self.T.ravel()])
 
 
+
+
+# A sample's contraction constraint counts as held up to this fraction of |c|' tau_max (the
+# decisions' margin and the solve's rounding move it by less)
+CONTRACTION_TOLERANCE = 1e-6
+
+
+def contraction_check(controller: DistributedController, run) -> dict:
+    """The contraction constraint of every sample of `run` (t, x, u, status) as applied:
+    margin_k = c_k'(B u_k - h_k) <= 0 in the units of dV/dt; held where it is at most
+    CONTRACTION_TOLERANCE |c_k|_1 tau_max. Samples the solver reported CONTRACTION_RELAXED are
+    counted apart (the premise of the stability theorems failed there)."""
+    margins, held = [], 0
+    for t, x, u in zip(run.t, run.x, run.u):
+        _, P, Pdot = controller._reference(float(t))
+        h, c = (np.array(v).ravel() for v in controller._aux(x, P[0], Pdot[0],
+                                                              controller.params))
+        m = float(c @ (controller.B @ u - h))
+        margins.append(m)
+        held += m <= CONTRACTION_TOLERANCE * float(np.abs(c).sum()) * controller.tau_max
+    margins = np.array(margins)
+    return {"samples": int(margins.size), "held": int(held),
+            "relaxed": int(np.count_nonzero(run.status & CONTRACTION_RELAXED)),
+            "worst_margin": float(np.max(margins)), "tolerance": CONTRACTION_TOLERANCE}
