@@ -101,7 +101,7 @@ def lmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
               "against printed | settled (s) | contraction held | relaxed | max abs u | "
               "C vs Python |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    suboptimal_from = None
+    suboptimal_from, sensitive = None, False
     for sc in scenarios:
         printed = PRINTED.get(sc, {})
         for ctl in controllers:
@@ -122,7 +122,9 @@ def lmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
             lines.append(f"| {sc} | {ctl} | " + " | ".join(_fmt(mse[k]) for k in labels)
                          + f" | {' / '.join(str(v) for v in ref) if ref else ''} | {verdict} | "
                          f"{settling_time(problem, c):g} | {held} | {relaxed} | "
-                         f"{np.max(np.abs(c.u)):.1f} | {r['max_rel_step_dev']:.1e} |")
+                         f"{np.max(np.abs(c.u)):.1f} | {r['max_rel_step_dev']:.1e}"
+                         + ("" if r["closed_loop_checked"] else " (a)") + " |")
+            sensitive = sensitive or not r["closed_loop_checked"]
             tick()
         gen = generated_for(problem, sc, None, root, "dmpc", controller="lmpc")
         settings = RunSettings.from_scenario(gen.problem, gen.scenario)
@@ -139,6 +141,12 @@ def lmpc_report(problem: Problem, scenarios: list[str], horizons: list[int], roo
                      f"{con['relaxed']} | {np.max(np.abs(run.u)):.1f} | |")
         suboptimal_from = suboptimal_from or sc
         tick()
+    if sensitive:
+        lines += ["", "(a) The closed loop amplifies rounding by itself: the Python reference "
+                  "started 1e-14 (relative) away from its own x0 parts from itself by more than "
+                  "the 1e-8 tolerance (`closed_loop_sensitivity` of `verify`; the transient "
+                  "chatters, the exact LMPC's too), so C and Python are compared step by step "
+                  "from the same states (the replay, this column), not over the closed loop."]
     lines += ["", f"`settled`: from when on the position error stays below {SETTLED} m (inf: "
               "not by the end of the run). `contraction held`: samples where the applied input satisfies (4.32e), "
               "c'(B u - h) <= 1e-6 |c|_1 tau_max with c = (df/dtau)' dV/dx at the measured "
