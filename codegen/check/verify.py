@@ -172,7 +172,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
                                              generated.scenario, c))
     if oracle is not None:
         from .oracle import quality
-        extra = quality(generated, settings, c, oracle, progress)
+        extra.update(quality(generated, settings, c, oracle, progress))
         runs["IPOPT"] = extra.pop("_oracle_run")
     if pr.planner is not None and settings.scenario in pr.planner.corridors:
         from ..planning.check import planning_checks

@@ -104,6 +104,7 @@ class DistributedController:
 
     def init(self, t: float, x) -> tuple[np.ndarray, int]:
         x = np.array(x, dtype=float)
+        self.relaxed = 0  # counted since init, as the C's relaxed_count
         if not (np.all(np.isfinite(x)) and math.isfinite(t)):
             return np.zeros(self.nu), NONFINITE_INPUT
         finite, P, Pdot = self._reference(t)
@@ -270,8 +271,6 @@ class DistributedController:
 
     def get_state(self) -> np.ndarray:
         return np.concatenate([self.U.ravel(), self.T.ravel()])
-
-
 
 
 # A sample's contraction constraint counts as held up to this fraction of |c|' tau_max (the
