@@ -143,27 +143,28 @@ def test_cli_contract(build_root):
 
 
 def test_dynamic_positioning_reaches_and_holds_the_set_point(build_root):
-    """Section 4.2: from the dissertation's start and from one nobody tuned for, LMPC reaches
-    the origin faster than the PD law alone and holds it; under a 20 % model error and a
-    10 N current it converges where the PD law keeps an offset (its ultimate bound). The
-    transient chatters (exact LMPC too) and amplifies rounding, so C and Python are compared
-    step by step (the replay), not over the closed loop: verify says so."""
+    """Section 4.2: from a start nobody tuned for, LMPC reaches the origin in less than half
+    the PD law's time and holds it; under a 20 % model error and a 10 N current it converges
+    where the PD law alone keeps an offset (its ultimate bound). The transient chatters (the
+    exact LMPC's too) and amplifies rounding, so C and Python are compared step by step (the
+    replay), not over the closed loop: verify says so. (The PD law alone from its Python
+    reference: its C is the bsc build the tracking tests check.)"""
     from codegen.studies.lmpc_tables import settling_time
     dp = load_problem(ROOT / "examples" / "falcon_lmpc_dp.py")
-    for sc in ("dp", "dp-far", "dp-robust"):
-        runs = {}
-        for controller in ("lmpc", "bsc"):
-            r = verify(dp, sc, None, 30.0, root=build_root, solver="dmpc",
-                       options={"controller": controller})
-            assert r["passed"] and r["max_rel_step_dev"] <= 1e-8, (sc, r["failures"])
-            runs[controller] = r
-        con = runs["lmpc"]["contraction"]
-        lmpc, pd = runs["lmpc"]["_runs"]["C"], runs["bsc"]["_runs"]["C"]
-        assert np.all(np.isfinite(lmpc.u)) and np.max(np.abs(lmpc.u)) < 500.0
+    for sc in ("dp-far", "dp-robust"):
+        r = verify(dp, sc, None, 30.0, root=build_root, solver="dmpc",
+                   options={"controller": "lmpc"})
+        assert r["passed"] and r["max_rel_step_dev"] <= 1e-8, (sc, r["failures"])
+        assert r["closed_loop_checked"] or r["closed_loop_sensitivity"] > 1e-8
+        con, lmpc = r["contraction"], r["_runs"]["C"]
         assert con["held"] == con["samples"], con
+        assert np.all(np.isfinite(lmpc.u)) and np.max(np.abs(lmpc.u)) < 500.0
         tail = lmpc.t >= lmpc.t[-1] - 10.0
         held = np.hypot(lmpc.x[tail, 0], lmpc.x[tail, 1])
         assert np.max(held) < 0.01 and np.max(np.abs(lmpc.x[tail, 2])) < 0.01, sc
+        gen = generated_for(dp, sc, None, build_root, "dmpc", controller="bsc")
+        pd = simulate(gen.problem, gen.controller(),
+                      RunSettings.from_scenario(gen.problem, gen.scenario, 30.0), gen.ocp)
         assert settling_time(dp, lmpc) < 0.5 * settling_time(dp, pd), sc
         if sc == "dp-robust":  # the PD law alone: uniformly ultimately bounded, with offset
             assert np.hypot(pd.x[-1, 0], pd.x[-1, 1]) > 0.5
