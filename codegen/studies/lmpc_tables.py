@@ -44,18 +44,11 @@ class ExactHorizon:
         self.oracle = InstanceOracle(solver.inst, solver.N, problem.nparam, problem.nweight)
 
     def solve(self, z0, V, Theta, lo, hi, params, weights, iterations, first=None):
-        o = self.oracle
         width = hi - lo  # the box the fixed-iteration solves keep their decisions in
         lo, hi = lo + self.margin * width, hi - self.margin * width
-        p = np.concatenate([z0, Theta.ravel(), params, weights])
-        inside = np.minimum(np.maximum(V, lo), hi).ravel()
-        if first is None:
-            sol = o.solver(x0=inside, p=p, lbx=lo.ravel(), ubx=hi.ravel())
-        else:
-            sol = o.row_solver(x0=inside, p=np.concatenate([p, first[0]]), lbx=lo.ravel(),
-                               ubx=hi.ravel(), lbg=-np.inf, ubg=first[1])
-        Vs = np.minimum(np.maximum(np.array(sol["x"]).reshape(V.shape), lo), hi)
-        return Vs, float(sol["f"]), 0.0
+        Vs, J = self.oracle.solve(z0, np.minimum(np.maximum(V, lo), hi), Theta, lo, hi,
+                                  params, weights, first)
+        return np.minimum(np.maximum(Vs, lo), hi), J, 0.0
 
 
 def exact_controller(generated):

@@ -175,15 +175,19 @@ class InstanceOracle:
         self.row_solver = ca.nlpsol("oracle_row", "ipopt", {
             "x": V, "f": J, "g": ca.dot(a, V[:m]), "p": ca.vertcat(p, a)}, opts)
 
-    def optimum(self, entry) -> float:
-        z0, Theta, lo, hi, params, weights, V, first, _ = entry
+    def solve(self, z0, V, Theta, lo, hi, params, weights, first=None):
+        """The converged (V*, J*) from the start V, within lo/hi (and the row, if any)."""
         p = np.concatenate([z0, Theta.ravel(), params, weights])
         if first is None:
             sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())
         else:
             sol = self.row_solver(x0=V.ravel(), p=np.concatenate([p, first[0]]),
                                   lbx=lo.ravel(), ubx=hi.ravel(), lbg=-np.inf, ubg=first[1])
-        return float(sol["f"])
+        return np.array(sol["x"]).reshape(np.shape(V)), float(sol["f"])
+
+    def optimum(self, entry) -> float:
+        z0, Theta, lo, hi, params, weights, V, first, _ = entry
+        return self.solve(z0, V, Theta, lo, hi, params, weights, first)[1]
 
 
 def suboptimality(costs: np.ndarray, optima: np.ndarray) -> np.ndarray:
