@@ -154,7 +154,8 @@ void configure(adapter::Controller &ctl, const Config &cfg) {
     if (cfg.has("params")) {
         const std::vector<double> p = cfg.numbers("params", adapter::NPARAM);
         for (int i = 0; i < adapter::NPARAM; ++i)
-            if (ctl.set_parameter(i, p[i]) != 0) throw std::runtime_error("params: refused");
+            if (!adapter::parameter_held(i) && ctl.set_parameter(i, p[i]) != 0)
+                throw std::runtime_error("params: refused");
     }
     if (cfg.has("weights")) {
         const std::vector<double> w = cfg.numbers("weights", adapter::NWEIGHT);

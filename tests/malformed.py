@@ -216,6 +216,23 @@ def _fallback(law):
 
 
 # id, what is wrong, the call that must fail, words the message must contain
+def _held_in_dynamics(ocp):
+    w = ocp.sample_value("w", ocp.x_sym[0] ** 2)
+    ocp.set_dynamics([ocp.x_sym[1] + w, ocp.u_sym[0]])
+
+
+def _held_plant(ocp):
+    ocp.sample_value("w", ocp.x_sym[0] ** 2)
+    ocp._scenarios["wave"] = Scenario("wave", lambda t: [t, 0], [0, 0], 1.0,
+                                      plant_parameters={"w": 2.0})
+
+
+def _held_distributed():
+    ocp = distributed()
+    ocp.sample_value("w", ocp.x_sym[0] ** 2)
+    prepare(ocp)
+
+
 CASES = [
     ("dynamics-length", "three dynamics entries for two states", validate(lambda: tiny(dyn_len=3)),
      ["dynamics", "3 entries", "expected 2", "p, v"]),
@@ -471,6 +488,18 @@ CASES = [
      ["use_settings", "got int"]),
     ("tune-output", "tune -o to a file that is not JSON",
      lambda: _cli("tune", FALCON, "-o", "chosen.txt"), ["-o/--output", ".json"]),
+    ("sample-value-dynamics", "a sample value in the dynamics", _with(_held_in_dynamics),
+     ["dynamics", "sample value 'w'", "costs only"]),
+    ("sample-value-constant", "a sample value of no state",
+     _with(lambda o: o.sample_value("w", 2 * o.param_sym[0])),
+     ["sample value 'w'", "depends on no state", "parameter instead"]),
+    ("sample-value-input", "a sample value of an input",
+     _with(lambda o: o.sample_value("w", o.u_sym[0] * o.x_sym[0])),
+     ["sample value 'w'", "'a'", "states and parameters"]),
+    ("sample-value-plant", "a scenario giving the plant a sample value", _with(_held_plant),
+     ["plant parameter 'w'", "sample value"]),
+    ("sample-value-family", "a sample value for a family that does not evaluate them",
+     _held_distributed, ["sample value 'w'", "dmpc", "does not evaluate"]),
 
 ]
 

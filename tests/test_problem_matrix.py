@@ -1,6 +1,6 @@
 """Any valid problem compiles with -Werror: a generated matrix of small problems (angles or
-none, parameters or none, weights or none, one input or two, unbounded, one-sided and boxed
-inputs, compiled and runtime references, euler and rk4), every preset of the C/GMRES family
+none, parameters or none, weights or none, a sample value or none, one input or two,
+unbounded, one-sided and boxed inputs, compiled and runtime references, euler and rk4), every preset of the C/GMRES family
 (the distributed family needs a thrust allocation: tests/test_dmpc.py), gcc and clang, double
 and float. Then the closed loop and replay of each problem in C against the Python
 reference."""
@@ -22,19 +22,20 @@ from conftest import compilers
 
 INF = math.inf
 
-# name -> (angle reference, parameter, weights, input bounds, reference mode, discretization)
+# name -> (angle reference, parameter, weights, input bounds, reference mode, discretization,
+# sample value)
 MATRIX = {
-    "plain": (False, False, False, [(-1.0, 1.0)], "compiled", "euler"),
-    "angle": (True, False, True, [(-1.0, 1.0), (-2.0, 2.0)], "compiled", "euler"),
-    "param_rk4": (False, True, True, [(-1.0, 1.0)], "compiled", "rk4"),
-    "free": (False, False, True, [(-INF, INF)], "compiled", "euler"),
-    "one_sided": (True, True, False, [(0.0, INF), (-INF, 0.5)], "runtime", "euler"),
-    "mixed_runtime": (False, True, True, [(-1.0, 1.0), (-INF, INF)], "runtime", "rk4"),
+    "plain": (False, False, False, [(-1.0, 1.0)], "compiled", "euler", False),
+    "angle": (True, False, True, [(-1.0, 1.0), (-2.0, 2.0)], "compiled", "euler", False),
+    "param_rk4": (False, True, True, [(-1.0, 1.0)], "compiled", "rk4", True),
+    "free": (False, False, True, [(-INF, INF)], "compiled", "euler", False),
+    "one_sided": (True, True, False, [(0.0, INF), (-INF, 0.5)], "runtime", "euler", True),
+    "mixed_runtime": (False, True, True, [(-1.0, 1.0), (-INF, INF)], "runtime", "rk4", False),
 }
 
 
 def small_problem(name: str) -> Problem:
-    angle, param, weights, bounds, mode, disc = MATRIX[name]
+    angle, param, weights, bounds, mode, disc, held = MATRIX[name]
     ocp = Problem(f"m_{name}", sample_time=0.1, horizon=4, discretization=disc,
                   reference_mode=mode)
     x, th = ocp.states(["x", "th"], scale=[0.5, 0.3])
@@ -45,7 +46,9 @@ def small_problem(name: str) -> Problem:
     drive = us[0] + (0.3 * us[1] if len(us) > 1 else 0)
     ocp.set_dynamics([drive - k * x, ca.sin(x) - th + (us[1] if len(us) > 1 else 0)])
     e = [x - xd, th - thd]
-    ocp.set_stage_cost(Q[0] * e[0] ** 2 + Q[1] * e[1] ** 2
+    # a weight chosen from the measured state at every update, held over the horizon
+    a = ocp.sample_value("a", 1 + k * x ** 2) if held else 1.0
+    ocp.set_stage_cost(a * Q[0] * e[0] ** 2 + Q[1] * e[1] ** 2
                        + 0.1 * sum(u ** 2 for u in us))
     ocp.set_terminal_cost(2.0 * (e[0] ** 2 + e[1] ** 2))
     ocp.tracking_error("x", "x", "xd")

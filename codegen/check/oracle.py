@@ -227,10 +227,11 @@ class IpoptController:
             raise UsageError(f"the reference is not finite at t = {t}")
         self.horizon.commit(anchor)
         x = np.asarray(x, float)
-        sol = self.nlp.solve(x, P, dtau, self.params, self.weights, warm)
+        params = self.problem.hold(x, self.params)  # the sample values at this state
+        sol = self.nlp.solve(x, P, dtau, params, self.weights, warm)
         self.solutions.append(sol)
         self.U = sol.U
-        self.residual_norm = self.nlp.kkt_residual(sol.U, x, P, dtau, self.params, self.weights)
+        self.residual_norm = self.nlp.kkt_residual(sol.U, x, P, dtau, params, self.weights)
         return self.U[:self.nu].copy(), OK if sol.success else FAILED
 
     def init(self, t0: float, x0):
@@ -268,8 +269,9 @@ def suboptimality(problem: Problem, ocp: OcpFunctions, run, reference, bounds: s
     refs = stage_references(problem, reference, horizon_alpha, run.t)
     for k, (x, (P, dtau)) in enumerate(zip(run.x, refs)):
         U = run.solution[k, :n]
-        sol = nlp.solve(x, P, dtau, params, weights, U)
-        J = nlp.cost(U, x, P, dtau, params, weights)
+        held = problem.hold(x, params)  # the sample values the solver used at this state
+        sol = nlp.solve(x, P, dtau, held, weights, U)
+        J = nlp.cost(U, x, P, dtau, held, weights)
         failed += not sol.success
         seconds.append(sol.seconds)
         rel.append((J - sol.J) / max(abs(sol.J), 1e-300))

@@ -227,6 +227,18 @@ class OcpFunctions:
                                                   pr.param_sym], [ca.densify(pr.fallback)],
                            ["x", "p", "pdot", "params"], ["u"], {"cse": True})
 
+    @cached_property
+    def hold(self) -> ca.Function | None:
+        """held(x, params): the sample values at the measured state x, in the order of
+        Problem.held_values (they go to params at those indices); None if there are none."""
+        pr = self.problem
+        held = pr.held_values
+        if not held:
+            return None
+        return ca.Function(f"{pr.name}_hold", [pr.x_sym, pr.param_sym],
+                           [ca.densify(ca.vertcat(*[e for _, _, e in held]))],
+                           ["x", "params"], ["held"], {"cse": True})
+
     # ---- references -------------------------------------------------------------------------
     def reference(self, scenario: Scenario, name: str) -> ca.Function:
         """(p, pdot)(t): the scenario's reference and its exact time derivative."""

@@ -130,6 +130,7 @@ def problem_context(problem, family) -> dict:
         "ref_names": [r.name for r in problem.reference_specs],
         "inputs": problem.input_specs, "params": problem.parameter_specs,
         "param_defaults": list(problem.default_parameters()),
+        "held": [k for k, _, _ in problem.held_values],
         "weights": offsets, "weight_defaults": list(problem.default_weights()),
         "references": problem.reference_specs,
         "angles": [k for k, r in enumerate(problem.reference_specs) if r.angle],

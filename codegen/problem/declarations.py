@@ -74,6 +74,7 @@ class Input:
 class Parameter:
     name: str
     default: float
+    held: bool = False  # a sample value: computed from the measured state at every update
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,8 @@ class Problem:
         self._state_scales: list[float] = []
         self._inputs: list[tuple[str, float | None, ca.SX]] = []  # name, initial, symbol
         self._params: list[tuple[Parameter, ca.SX]] = []
+        self._held: dict[str, ca.SX] = {}  # sample value name -> its expression
+        self._hold_function = None  # numeric hold(), built at its first use
         self._weights: list[tuple[Weight, ca.SX]] = []
         self._refs: list[tuple[ReferenceSignal, ca.SX]] = []
         self._dists: list[tuple[str, ca.SX]] = []
@@ -255,6 +258,21 @@ class Problem:
         value = number(default, f"parameter {name!r} default")
         sym = ca.SX.sym(name)
         self._params.append((Parameter(name, value), sym))
+        self._hold_function = None
+        return sym
+
+    def sample_value(self, name: str, expr) -> ca.SX:
+        """A value computed from the measured state at the start of every update and held
+        constant over the horizon (for example the weight of Algorithm 3 of the dissertation,
+        chosen at each sample from the current path error). `expr` may use the states and
+        the parameters; the symbol returned may appear in the stage and terminal costs only.
+        It is stored as a parameter (its index macro exists) that set_parameter refuses."""
+        self._new_name(name, "parameter")
+        expr = scalar(expr, f"sample value {name!r}")
+        sym = ca.SX.sym(name)
+        self._params.append((Parameter(name, 0.0, held=True), sym))
+        self._held[name] = expr
+        self._hold_function = None
         return sym
 
     def weight(self, name: str, default) -> ca.SX:
@@ -603,6 +621,28 @@ class Problem:
 
     def default_parameters(self) -> np.ndarray:
         return np.array([p.default for p in self.parameter_specs], dtype=float)
+
+    @property
+    def held_values(self) -> list[tuple[int, str, ca.SX]]:
+        """(parameter index, name, expression of x and the parameters) of each sample value."""
+        return [(k, p.name, self._held[p.name]) for k, p in enumerate(self.parameter_specs)
+                if p.held]
+
+    @property
+    def held_sym(self) -> ca.SX:
+        return stack(s for p, s in self._params if p.held)
+
+    def hold(self, x, params) -> np.ndarray:
+        """params with every sample value evaluated at the measured state x (numeric)."""
+        out = np.array(params, dtype=float)
+        held = self.held_values
+        if held:
+            if self._hold_function is None:
+                self._hold_function = ca.Function("hold", [self.x_sym, self.param_sym],
+                                                  [ca.vertcat(*[e for _, _, e in held])])
+            out[[k for k, _, _ in held]] = np.array(
+                self._hold_function(np.asarray(x, float), out)).ravel()
+        return out
 
     def default_weights(self) -> np.ndarray:
         return np.array([v for w in self.weight_specs for v in w.default], dtype=float)

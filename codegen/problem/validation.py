@@ -26,6 +26,7 @@ def validate(pr: Problem) -> None:
     _model(pr)
     _weights(pr)
     _constraints(pr)
+    _sample_values(pr)
     if not pr.scenarios:
         raise ProblemError("no scenario declared: add one with problem.add_scenario(...)")
     for sc in pr.scenarios.values():
@@ -127,6 +128,35 @@ def _weights(pr: Problem) -> None:
                 "constraint while the others are: is the weight longer than its use?")
 
 
+def _sample_values(pr: Problem) -> None:
+    """A sample value is a function of the measured state (and parameters) that only the
+    costs use: the plant, the constraints and the laws never see it."""
+    held = pr.held_values
+    if not held:
+        return
+    names = {k for k, _, _ in held}
+    user = ca.vertcat(*[pr.param_sym[k] for k in range(pr.nparam) if k not in names]) \
+        if pr.nparam > len(held) else ca.SX(0, 1)
+    for k, name, expr in held:
+        check_symbols(f"sample value {name!r}", expr, [pr.x_sym, user],
+                      "a sample value may use states and parameters (not inputs, "
+                      "references, weights or other sample values)")
+        if not ca.depends_on(expr, pr.x_sym):
+            raise ProblemError(f"sample value {name!r}: depends on no state, so it never "
+                               "changes; declare a parameter instead")
+    users = [("dynamics", pr.dynamics), ("fallback law", pr.fallback)]
+    users += [(f"constraint {c.name!r}", c.expr) for c in pr.general_constraints]
+    if pr.auxiliary is not None:
+        users += [("auxiliary law", pr.auxiliary[0]), ("Lyapunov function", pr.auxiliary[1])]
+    for what, expr in users:
+        if expr is None:
+            continue
+        for k, name, _ in held:
+            if ca.depends_on(expr, pr.param_sym[k]):
+                raise ProblemError(f"{what}: uses the sample value {name!r}; a sample value "
+                                   "may appear in the stage and terminal costs only")
+
+
 def _constraints(pr: Problem) -> None:
     decision = ca.vertcat(pr.x_sym, pr.u_sym)
     for c in pr.constraints:
@@ -170,6 +200,9 @@ def validate_scenario(pr: Problem, sc: Scenario) -> None:
         if key not in pnames:
             raise ProblemError(f"{where}: plant parameter {key!r} is not a declared "
                                f"parameter ({', '.join(pnames) or 'none'})")
+        if pr.parameter_specs[pnames.index(key)].held:
+            raise ProblemError(f"{where}: plant parameter {key!r} is a sample value (computed "
+                               "from the measured state), not a parameter of the plant")
         number(value, f"{where} plant parameter {key!r}")
     for key, value in dict(sc.disturbance).items():
         if key not in pr.disturbance_names:
@@ -226,9 +259,10 @@ def _initial_point(pr: Problem, sc: Scenario, ref0) -> None:
     x0 = scenario_x0(pr, sc)
     x0 = reference_start(pr, ref0) if isinstance(x0, str) else x0
     args = [pr.x_sym, pr.u_sym, pr.param_sym, pr.weight_sym, pr.ref_sym, pr.dist_sym]
-    values = [x0, [i.initial for i in pr.input_specs], pr.default_parameters(),
+    values = [x0, [i.initial for i in pr.input_specs], pr.hold(x0, pr.default_parameters()),
               pr.default_weights(), ref0, np.zeros(pr.ndist)]
     checks = [("dynamics", pr.dynamics, pr.state_names),
+              *[(f"sample value {n!r}", e, None) for _, n, e in pr.held_values],
               ("stage cost", pr.stage_cost, None),
               ("stage cost gradient in the inputs",
                ca.gradient(pr.stage_cost, pr.u_sym), pr.input_names),
@@ -322,7 +356,8 @@ def _hessian(pr: Problem) -> None:
     x0 = reference_start(pr, ref0) if isinstance(x0, str) else x0
     huu = ca.Function("huu", [pr.x_sym, pr.u_sym, pr.param_sym, pr.weight_sym, pr.ref_sym],
                       [ca.hessian(pr.stage_cost, u)[0]])
-    H = np.array(huu(x0, [i.initial for i in pr.input_specs], pr.default_parameters(),
+    H = np.array(huu(x0, [i.initial for i in pr.input_specs],
+                     pr.hold(x0, pr.default_parameters()),
                      pr.default_weights(), ref0))
     if not np.all(np.isfinite(H)):
         raise ProblemError("stage cost: its Hessian in the inputs is not finite at the "

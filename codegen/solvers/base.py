@@ -135,6 +135,7 @@ class SolverFamily:
                       ipopt) applies to it; else the reason why not
       runtime_reference   True if it supports references supplied at run time
       constraint_kinds    the Constraint.kind values it takes (input boxes at least)
+      sample_values   True if it evaluates Problem.sample_value at every update
       status_flags    the status flags (codegen/status.py macros) it returns beyond the
                       common ones
       baseline_preset the preset that cost figures are stated against (the published
@@ -151,6 +152,7 @@ class SolverFamily:
     closed_loop_oracle: str | None = None
     runtime_reference: bool = True
     constraint_kinds: frozenset = frozenset({"input_box"})
+    sample_values: bool = False
     status_flags: tuple[str, ...] = ()
     baseline_preset: str | None = None
 
@@ -179,6 +181,9 @@ class SolverFamily:
                                    + hint)
         if problem.reference_mode == "runtime" and not self.runtime_reference:
             raise UsageError(f"the {self.name} solver supports compiled references only")
+        if problem.held_values and not self.sample_values:
+            raise ProblemError(f"sample value {problem.held_values[0][1]!r}: the {self.name} "
+                               "solver does not evaluate sample values")
 
     # ---- options -------------------------------------------------------------------------
     def options_for(self, problem, preset: str | None = None, single_precision: bool = False,

@@ -29,9 +29,14 @@ class CgmresFamily(SolverFamily):
     constraint_kinds = frozenset({"input_box", "equality_soft"} | {
         f"{stage}_inequality{soft}" for stage in ("path", "first", "terminal")
         for soft in ("", "_soft")})
+    sample_values = True
     reports = {"variants": ("codegen.studies.reports:variants_table",
                             "the C/GMRES variants against the oracle (MSE ratio, residual, "
-                            "instructions)", ("variants", "offsets"))}
+                            "instructions)", ("variants", "offsets")),
+               "mompc": ("codegen.studies.mompc_figures:mompc_report",
+                         "WS-MOMPC path following against section 5.5.1 (Figures 5.1-5.3 for "
+                         "three beta, the exact WS-MOMPC by IPOPT, C against Python)",
+                         ("no_timing",))}
 
     def priority(self, problem: Problem) -> int:
         return 1  # any problem: the general-purpose family
@@ -105,6 +110,8 @@ class CgmresFamily(SolverFamily):
                 functions.append(ocp.riccati_backward_first(options.hessian))
         if ocp.violation is not None:
             functions.append(ocp.violation)
+        if ocp.hold is not None:
+            functions.append(ocp.hold)
         if problem.reference_mode == "compiled":
             functions.append(ocp.reference(scenario, f"{problem.name}_reference"))
         if ocp.fallback is not None and options.recovery == "reinit":

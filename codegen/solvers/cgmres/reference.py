@@ -94,7 +94,21 @@ class CGMRESController:
 
     # ---- runtime settings ---------------------------------------------------------------------
     def set_parameter(self, index: int, value: float) -> int:
+        if 0 <= index < self.params.size and self.problem.parameter_specs[index].held:
+            return BAD_ARGUMENT  # a sample value: computed from the measured state
         return self._set(self.params, index, value)
+
+    def _hold(self, x) -> bool:
+        """The sample values at the measured state, held over this update's horizon; False
+        (nothing changed) if one is not finite there."""
+        if not self.problem.held_values:
+            return True
+        params = self.problem.hold(x, self.params)
+        if not np.all(np.isfinite(params)):
+            return False
+        self.params = params
+        self._F0_prev = None  # the cached residual has the previous sample's values
+        return True
 
     def set_weight(self, index: int, value: float) -> int:
         if value < 0.0:
@@ -210,6 +224,8 @@ class CGMRESController:
         self.horizon.commit(None)
         finite, ref, anchor = self.horizon.evaluate(t, t_start)
         if not finite:
+            return None, NONFINITE_INPUT
+        if not self._hold(x0):
             return None, NONFINITE_INPUT
         self.horizon.commit(anchor)
         self.t_start = t_start
@@ -571,6 +587,8 @@ class CGMRESController:
             return u, status | RECOVERED
         finite, ref, anchor = self.horizon.evaluate(t, self.t_start)
         if not finite:
+            return u_prev, NONFINITE_INPUT
+        if not self._hold(x):
             return u_prev, NONFINITE_INPUT
         P, Pdot, dtau, dtau_rate = ref
         if self.opts.step == "gauss_newton":
