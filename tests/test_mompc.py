@@ -91,3 +91,24 @@ def test_a_sample_value_is_computed_not_set(mompc, build_root):
         assert ref.params[alpha] == pytest.approx(mompc.hold(x0, ref.params)[alpha])
         inputs.append(np.asarray(u_c))
     assert np.max(np.abs(inputs[0] - inputs[1])) > 1.0  # a different alpha, another input
+
+
+def test_exact_lo_mompc_holds_the_ordering_and_assigns_the_speed():
+    """Algorithm 4 by IPOPT (examples/falcon_lo_mompc.py): at every sample objective 1 of the
+    applied sequence is within epsilon of its optimum, the path is reached, and objective 2
+    brings the surge to u_r, which objective 1 alone leaves at rest."""
+    from codegen.check.closed_loop import simulate
+    from codegen.problem.loader import load_module
+    from codegen.studies.lo_mompc import LexicographicController, ordering
+    m = load_module(ROOT / "examples" / "falcon_lo_mompc.py")
+    settings = RunSettings.from_scenario(m.primary, m.primary.scenario("sine"), duration=6.0)
+    ctl = LexicographicController(m.primary, m.secondary)
+    run = simulate(m.primary, ctl, settings)
+    check = ordering(ctl.log)
+    assert check["held"] == check["samples"] == run.t.size and check["failures"] == 0
+    assert check["J2_gain_median"] > 0.5
+    f = figures(m.primary, run)
+    assert f["reached"] <= 1.5 and f["path_late"] <= 0.05
+    late = run.t >= 4.0
+    assert abs(np.mean(run.x[late, m.primary.state_names.index("u")]) - 1.0) <= 0.05
+    assert np.min(run.x[:, m.primary.state_names.index("sdot")]) >= -1e-8  # Forward Motion
