@@ -5,9 +5,7 @@ files' `primary` and `secondary`), with hard input bounds and the hard constrain
 primary problem in both solves. Closed loops run through codegen.check.closed_loop.simulate
 like any controller; `log` keeps, per sample, what the ordering check needs.
 
-Not a generated solver: the lexicographic solve has no C counterpart in this toolchain (the
-fixed-iteration solvers take stage-wise costs and constraints; J1 <= J1* + epsilon couples
-every stage and needs J1* of the same sample)."""
+Not a generated solver (NO_C_REASON)."""
 
 from __future__ import annotations
 
@@ -27,6 +25,19 @@ from ..status import DIVERGED, OK
 # vanishes with J1* once on the path and leaves objective 2 no room (docs/lo_mompc.md)
 RELATIVE_TOLERANCE = 0.01
 ABSOLUTE_TOLERANCE = 0.1
+
+NO_C_REASON = (
+    "J1 <= J1* + epsilon couples every stage, so the fixed-iteration solvers can take it only "
+    "as a terminal constraint on a state accumulating J1 (with its measured value as a sample "
+    "value), after a first solver has returned J1*. Prototyped that way with two generated "
+    "C/GMRES solvers (their Python references, which match the C bit for bit) and J1* from the "
+    "first one's plan: the default preset (four Newton steps with the exact Hessian, the "
+    "problem being constrained) reaches the path after about 4 s instead of 0.9 s and trails "
+    "s_r by 4.3 at t = 10 s (exact: 0.01); with the Gauss-Newton Hessian both solvers diverge "
+    "within 2 s. Objective 1 alone, generated without the accumulating state, reaches the path "
+    "after 0.8 s as its exact solution does (and stops there, like it): the state whose "
+    "dynamics carry the stage cost is what the fixed-iteration steps do not handle. Not "
+    "shipped.")
 
 
 @dataclass
@@ -167,7 +178,7 @@ def lo_report(primary: Problem, secondary: Problem, command: str, img, duration=
         "Forward Motion constraint sdot >= 0 in both solves; the second starts from the first "
         "solution when its shifted plan violates the bound. `objective 1 alone` applies the "
         "first solve's input (what the lexicographic order adds). Python closed loops; there "
-        "is no generated C for LO-MOMPC (examples/falcon_lo_mompc.py says why).")
+        "is no generated C for LO-MOMPC: " + NO_C_REASON)
     lines += ["## Closed loops (Figure 5.4 in numbers) and the ordering check", ""]
     lines += table(["controller", "on the path from (s)", "RMS path error (m)",
                     f"max path error after {TRANSIENT:g} s (m)",
