@@ -21,7 +21,9 @@ Choices the text leaves open (docs/mompc.md):
   as printed (feedforward = 0) the exact solution of the OCP holds the surge near 0.8 m/s, not
   at 1 m/s as Figure 5.2 shows (at 1 m/s the drag is 268 N, whose 1e-3 thrust penalty
   outweighs Q2's 1e3 on the surge error).
-beta and feedforward are parameters: set_parameter changes them at run time.
+beta and feedforward are parameters: set_parameter changes them at run time. The judged
+outputs are output errors (the path error at the vehicle's own s, the surge error), which
+`tune` judges (docs/tuned/falcon_mompc.md); the settings below say what was chosen and why.
 """
 
 import casadi as ca
@@ -77,9 +79,17 @@ def make_problem(name="falcon_mompc", horizon=10):
     L2 = quad(Q2, xi - xi_t) + quad(R, w)
     ocp.set_stage_cost(alpha * L1 + (1 - alpha) * L2)
     ocp.set_terminal_cost(alpha * quad(P1, xi - xi_p_end) + (1 - alpha) * quad(P2, xi - xi_t))
-    # gamma = 1e-4 after init (5.5.1); the Gauss-Newton curvature: with the exact Hessian the
-    # surge oscillates by 0.1 m/s around 0.87 where the exact WS-MOMPC holds 0.995 (docs/mompc.md)
-    ocp.solver_options.update(gamma_levels=7, hessian="gauss_newton")
+    # judged outputs: the path error at the vehicle's own path parameter and the surge error
+    ocp.output_error("path X", X - pos[0])
+    ocp.output_error("path Y", Y - pos[1])
+    ocp.output_error("surge", u - u_r)
+    ocp.solver_options.update(gamma_levels=7)  # gamma = 1e-4 after init (5.5.1)
+    # tune finds no setting that tracks all ten of its cases within 1.25x of the exact
+    # WS-MOMPC (docs/tuned/falcon_mompc.md); its fallback pick (one Newton step) recovers
+    # twice on sine-offset. The stage cost's Hessian with the preset's two steps: no
+    # recovery in any run of docs/mompc.md, 1.98x on one perturbed start.
+    ocp.use_settings({"solver": "cgmres", "preset": "gauss-newton",
+                      "options": {"hessian": "gauss_newton"}})
 
     ocp.add_scenario(Scenario("sine", lambda t: [], x0=X0 + [0.0, 0.0], duration=30.0,
                               description="p(s) = (s, sin s) from x0 = [0.5, 0, ...], s(0) = 0"))

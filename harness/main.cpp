@@ -44,7 +44,9 @@ using adapter::NREF;
 using adapter::NU;
 using adapter::NX;
 using StateVec = Eigen::Matrix<double, NX, 1>;
-constexpr int NTRACK_SLOTS = adapter::NTRACK > 0 ? adapter::NTRACK : 1;
+// Every reported error: the tracking errors, then the output errors (the campaign's columns).
+constexpr int NERROR = adapter::NTRACK + adapter::NOUTPUT;
+constexpr int NTRACK_SLOTS = NERROR > 0 ? NERROR : 1;
 
 struct Config {
     std::map<std::string, std::vector<std::string>> values;
@@ -383,6 +385,12 @@ struct LoopMetrics {
             sum[j] += e * e;
             if (t >= since - 1e-9) tail_sum[j] += e * e;
         }
+        double out[adapter::NOUTPUT > 0 ? adapter::NOUTPUT : 1];
+        adapter::output_errors(x.data(), ref, out);
+        for (int j = 0; j < adapter::NOUTPUT; ++j) {
+            sum[adapter::NTRACK + j] += out[j] * out[j];
+            if (t >= since - 1e-9) tail_sum[adapter::NTRACK + j] += out[j] * out[j];
+        }
         ++count;
         if (t >= since - 1e-9) ++tail_count;
         for (int i = 0; i < NX; ++i) finite = finite && std::isfinite(x[i]);
@@ -405,16 +413,16 @@ struct LoopMetrics {
 
     static void header(FILE *out) {
         std::fputs("id,finite,nonfinite_input", out);
-        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",mse%d", j);
-        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",mse_tail%d", j);
+        for (int j = 0; j < NERROR; ++j) std::fprintf(out, ",mse%d", j);
+        for (int j = 0; j < NERROR; ++j) std::fprintf(out, ",mse_tail%d", j);
         std::fputs(",max_input_violation,min_input_margin,max_residual,final_residual", out);
         for (int b = 0; b < 16; ++b) std::fprintf(out, ",bit%d", b);
         std::fputs(",ns\n", out);
     }
     void write(FILE *out, const std::string &id) const {
         std::fprintf(out, "%s,%d,%ld", id.c_str(), finite ? 1 : 0, nonfinite_input);
-        for (int j = 0; j < adapter::NTRACK; ++j) std::fprintf(out, ",%.17g", sum[j] / count);
-        for (int j = 0; j < adapter::NTRACK; ++j)
+        for (int j = 0; j < NERROR; ++j) std::fprintf(out, ",%.17g", sum[j] / count);
+        for (int j = 0; j < NERROR; ++j)
             std::fprintf(out, ",%.17g", tail_count ? tail_sum[j] / tail_count : 0.0);
         std::fprintf(out, ",%.17g,%.17g,%.17g,%.17g", max_violation, min_margin, max_residual,
                      final_residual);

@@ -112,3 +112,21 @@ def test_exact_lo_mompc_holds_the_ordering_and_assigns_the_speed():
     late = run.t >= 4.0
     assert abs(np.mean(run.x[late, m.primary.state_names.index("u")]) - 1.0) <= 0.05
     assert np.min(run.x[:, m.primary.state_names.index("sdot")]) >= -1e-8  # Forward Motion
+
+
+def test_output_errors_in_the_harness_batch_as_in_python(mompc, build_root, tmp_path):
+    """The output errors (path error at the vehicle's own s, surge error) that the campaign
+    and tune columns take from the C harness equal the Python figures of the same run."""
+    from codegen.campaign.spec import Loop
+    from codegen.campaign.worker import read_trajectory, run_loops
+    from codegen.check.metrics import tracking_mse
+    gen = generated_for(mompc, "sine", None, build_root)
+    settings = RunSettings.from_scenario(mompc, gen.scenario, duration=5.0)
+    result = run_loops(build_harness(gen, build_root),
+                       {"duration": 5.0, "timeout": 600.0,
+                        "loops": [vars(Loop.of_settings(0, settings))]}, tmp_path)
+    row = result["rows"][0]
+    mse = tracking_mse(mompc, read_trajectory(mompc, tmp_path / "0.csv"))
+    assert set(mse) == {"path X", "path Y", "surge"} and mse["path X"] > 1e-4
+    for label, value in mse.items():
+        assert row[f"mse.{label}"] == pytest.approx(value, rel=1e-9, abs=1e-15), label

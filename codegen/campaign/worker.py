@@ -83,7 +83,7 @@ def _draw(problem_bundle: dict, task: dict, root: Path) -> list:
 def metric_columns(problem) -> dict:
     """Harness column -> result column (harness/main.cpp LoopMetrics)."""
     cols = {}
-    for j, (label, *_rest) in enumerate(problem.tracking):
+    for j, label in enumerate(problem.error_labels):
         cols[f"mse{j}"] = f"mse.{label}"
         cols[f"mse_tail{j}"] = f"mse_tail.{label}"
     for name in ("finite", "nonfinite_input", "max_input_violation", "min_input_margin",
@@ -126,7 +126,7 @@ def judge(problem, row: dict) -> dict:
     tracked = bool(row["finite"]) and all(row.get(f"status.{k}", 0) == 0 for k in
                                           ("diverged", "recovered", "not_initialized"))
     inside = row["nonfinite_input"] == 0 and row["min_input_margin"] > 0
-    finite = row["finite"] and all(np.isfinite(row[f"mse.{lab}"]) for lab, *_ in problem.tracking)
+    finite = row["finite"] and all(np.isfinite(row[f"mse.{lab}"]) for lab in problem.error_labels)
     error = "" if finite else "non-finite plant state or tracking error"
     if row["nonfinite_input"]:  # the C solver must never return one
         error = f"{row['nonfinite_input']} non-finite inputs from the controller"

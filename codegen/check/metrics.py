@@ -28,7 +28,21 @@ def tracking_mse(problem: Problem, traj: Trajectory, until: float | None = None,
         if angle:
             e = wrap_angle(e)
         out[label] = float(np.mean(e * e))
+    errors = output_errors(problem, traj)[keep]
+    for k, (label, _) in enumerate(problem.output_errors):
+        out[label] = float(np.mean(errors[:, k] ** 2))
     return out
+
+
+def output_errors(problem: Problem, traj: Trajectory) -> np.ndarray:
+    """The output errors at every sample (one column each), with the default parameters."""
+    from ..derive import OcpFunctions
+    f = OcpFunctions(problem).output_errors
+    if f is None:
+        return np.zeros((traj.t.size, 0))
+    params = np.tile(problem.default_parameters()[:, None], traj.t.size)
+    return np.array(f.map(traj.t.size)(traj.x.T, traj.ref.T, params)).T.reshape(
+        traj.t.size, -1)
 
 
 def max_rel_dev(a: np.ndarray, b: np.ndarray) -> float:

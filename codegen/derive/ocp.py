@@ -239,6 +239,17 @@ class OcpFunctions:
                            [ca.densify(ca.vertcat(*[e for _, _, e in held]))],
                            ["x", "params"], ["held"], {"cse": True})
 
+    @cached_property
+    def output_errors(self) -> ca.Function | None:
+        """errors(x, p, params): the problem's output errors (Problem.output_errors) at one
+        sample, for the reports' MSE; None if it declares none."""
+        pr = self.problem
+        if not pr.output_errors:
+            return None
+        return ca.Function(f"{pr.name}_output_errors", [pr.x_sym, pr.ref_sym, pr.param_sym],
+                           [ca.densify(ca.vertcat(*[e for _, e in pr.output_errors]))],
+                           ["x", "p", "params"], ["e"], {"cse": True})
+
     # ---- references -------------------------------------------------------------------------
     def reference(self, scenario: Scenario, name: str) -> ca.Function:
         """(p, pdot)(t): the scenario's reference and its exact time derivative."""

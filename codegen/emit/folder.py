@@ -176,6 +176,8 @@ def harness_support(family, problem, options, ocp, scenario,
     functions = [ocp.plant]
     if reference_files is None:
         functions.append(ocp.reference(scenario, f"{p}_scenario_reference"))
+    if ocp.output_errors is not None:
+        functions.append(ocp.output_errors)
     files = casadi_sources(functions, f"{p}_harness", f"{p}_harness_model")
     files.update(reference_files or {})
     files[f"{p}_harness_config.h"] = (f"#ifndef {p.upper()}_HARNESS_CONFIG_H\n"
@@ -189,6 +191,7 @@ def harness_support(family, problem, options, ocp, scenario,
            **family.harness_context(problem, options, ocp, scenario),
            "support_sizes": sizes,
            "single_precision": False, "tracking": problem.tracking,
+           "outputs": [label for label, _ in problem.output_errors],
            "reference_header": f"{p}_planned_reference.h" if reference_files else None,
            "family": family.name}
     env = environment(family.template_dir)

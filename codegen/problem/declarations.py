@@ -173,6 +173,7 @@ class Problem:
         self._terminal_cost = None
         self._scenarios: dict[str, Scenario] = {}
         self._tracking: list[tuple[str, str, str]] = []
+        self._outputs: list[tuple[str, ca.SX, bool]] = []  # label, error expression, judged
         self._ref_rates: list[ca.SX] = []
         self._fallback = None
         self._allocation: Allocation | None = None
@@ -490,9 +491,20 @@ class Problem:
         if reference not in refs:
             raise ProblemError(f"tracking error {label!r}: {reference!r} is not a declared "
                                "reference")
-        if label in [t[0] for t in self._tracking]:
+        if label in self.error_labels:
             raise ProblemError(f"tracking error {label!r}: declared twice")
         self._tracking.append((label, state, reference, bool(judged)))
+
+    def output_error(self, label: str, expr, judged: bool = True) -> None:
+        """Report the closed-loop MSE of an error expression of the states, references and
+        parameters under `label`: an output that is not one state against one reference
+        (a distance to a path p(s) whose parameter s is a state, a speed, a combination).
+        Judged like a tracking error unless judged=False."""
+        if not isinstance(label, str) or not label.strip() or "\n" in label:
+            raise ProblemError(f"output error label {label!r}: must be a one-line text")
+        if label in self.error_labels:
+            raise ProblemError(f"output error {label!r}: declared twice")
+        self._outputs.append((label, scalar(expr, f"output error {label!r}"), bool(judged)))
 
     def add_scenario(self, scenario: Scenario) -> None:
         if not isinstance(scenario, Scenario):
@@ -555,10 +567,20 @@ class Problem:
                 for lab, s, r, _ in self._tracking]
 
     @property
+    def output_errors(self) -> list[tuple[str, ca.SX]]:
+        """(label, expression) of each output error, after the tracking errors in reports."""
+        return [(lab, e) for lab, e, _ in self._outputs]
+
+    @property
+    def error_labels(self) -> list[str]:
+        """Every reported error: the tracking errors, then the output errors."""
+        return [t[0] for t in self._tracking] + [o[0] for o in self._outputs]
+
+    @property
     def judged_outputs(self) -> list[str]:
-        """The tracking-error labels the controller is judged on (all, unless declared
+        """The error labels the controller is judged on (all, unless declared
         judged=False)."""
-        return [t[0] for t in self._tracking if t[3]]
+        return [t[0] for t in self._tracking if t[3]] + [o[0] for o in self._outputs if o[2]]
 
     def reference_targets(self) -> list[int | None]:
         """For each state, the index of the reference that is its target (None: no target),
@@ -627,10 +649,6 @@ class Problem:
         """(parameter index, name, expression of x and the parameters) of each sample value."""
         return [(k, p.name, self._held[p.name]) for k, p in enumerate(self.parameter_specs)
                 if p.held]
-
-    @property
-    def held_sym(self) -> ca.SX:
-        return stack(s for p, s in self._params if p.held)
 
     def hold(self, x, params) -> np.ndarray:
         """params with every sample value evaluated at the measured state x (numeric)."""

@@ -27,6 +27,7 @@ def validate(pr: Problem) -> None:
     _weights(pr)
     _constraints(pr)
     _sample_values(pr)
+    _output_errors(pr)
     if not pr.scenarios:
         raise ProblemError("no scenario declared: add one with problem.add_scenario(...)")
     for sc in pr.scenarios.values():
@@ -126,6 +127,19 @@ def _weights(pr: Problem) -> None:
                 f"weight {w.name!r}: entr{'y' if len(unused) == 1 else 'ies'} "
                 f"{', '.join(map(str, unused))} of {len(w.default)} used by no cost or "
                 "constraint while the others are: is the weight longer than its use?")
+
+
+def _output_errors(pr: Problem) -> None:
+    held = [pr.param_sym[k] for k, _, _ in pr.held_values]
+    for label, expr in pr.output_errors:
+        check_symbols(f"output error {label!r}", expr, [pr.x_sym, pr.ref_sym, pr.param_sym],
+                      "an output error may use states, references and parameters")
+        if not ca.depends_on(expr, pr.x_sym):
+            raise ProblemError(f"output error {label!r}: depends on no state, so no "
+                               "controller changes it")
+        if held and ca.depends_on(expr, ca.vertcat(*held)):
+            raise ProblemError(f"output error {label!r}: uses a sample value; write its "
+                               "expression of the state instead")
 
 
 def _sample_values(pr: Problem) -> None:
@@ -263,6 +277,7 @@ def _initial_point(pr: Problem, sc: Scenario, ref0) -> None:
               pr.default_weights(), ref0, np.zeros(pr.ndist)]
     checks = [("dynamics", pr.dynamics, pr.state_names),
               *[(f"sample value {n!r}", e, None) for _, n, e in pr.held_values],
+              *[(f"output error {lab!r}", e, None) for lab, e in pr.output_errors],
               ("stage cost", pr.stage_cost, None),
               ("stage cost gradient in the inputs",
                ca.gradient(pr.stage_cost, pr.u_sym), pr.input_names),

@@ -5,7 +5,7 @@ files' `primary` and `secondary`), with hard input bounds and the hard constrain
 primary problem in both solves. Closed loops run through codegen.check.closed_loop.simulate
 like any controller; `log` keeps, per sample, what the ordering check needs.
 
-Not a generated solver (NO_C_REASON)."""
+Not a generated solver: NO_C_REASON says why."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ class LexicographicController:
         self.rel, self.abs = relative_tolerance, absolute_tolerance
         self.dtau = primary.prediction_step
         n = self.N * self.nu
-        U, x0, delta = ca.SX.sym("U", n), ca.SX.sym("x0", primary.nx), ca.SX.sym("delta")
+        U, x0 = ca.SX.sym("U", n), ca.SX.sym("x0", primary.nx)
         P = ca.DM.zeros(0, 1)
         costs = []
         for pr in (primary, secondary):
@@ -84,9 +84,9 @@ class LexicographicController:
             primary, ocp1.forward_states(U, x0, P, self.dtau, th), ocp1.blocks(U, P), th)
         self.first = ca.nlpsol("lo_first", "ipopt", {"x": U, "p": x0, "f": J1, "g": G},
                                IPOPT_OPTIONS)
-        self.second = ca.nlpsol("lo_second", "ipopt",
-                                {"x": U, "p": ca.vertcat(x0, delta), "f": J2,
-                                 "g": ca.vertcat(G, J1)}, IPOPT_OPTIONS)
+        self.second = ca.nlpsol("lo_second", "ipopt",  # J1's bound: its upper g bound
+                                {"x": U, "p": x0, "f": J2, "g": ca.vertcat(G, J1)},
+                                IPOPT_OPTIONS)
         self.objectives = ca.Function("J", [U, x0], [J1, J2])
         self.lbx = np.tile([i.lower for i in primary.input_specs], self.N)
         self.ubx = np.tile([i.upper for i in primary.input_specs], self.N)
@@ -105,9 +105,9 @@ class LexicographicController:
         U1 = np.array(s1["x"]).ravel()
         J1_star = float(s1["f"])
         eps = self.rel * abs(J1_star) + self.abs
-        # warm start 2 from the better of its shifted plan and the first solution (feasible)
+        # warm start 2 from its shifted plan if that meets the bound, else from U1 (which does)
         start = U1 if float(self.objectives(warm2, x)[0]) > J1_star + eps else warm2
-        s2 = self.second(x0=start, p=np.append(x, J1_star + eps), lbx=self.lbx, ubx=self.ubx,
+        s2 = self.second(x0=start, p=x, lbx=self.lbx, ubx=self.ubx,
                          lbg=np.append(self.lo_g, -np.inf), ubg=np.append(self.hi_g,
                                                                           J1_star + eps))
         ok2 = self.second.stats()["success"]
@@ -201,29 +201,21 @@ def _lo_plots(problem: Problem, runs: dict, img) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .mompc_figures import plane_axes, save
     img = Path(img)
     img.mkdir(parents=True, exist_ok=True)
     names = problem.state_names
     ix, iy, iu, i_s, i_sr = (names.index(n) for n in ("X", "Y", "u", "s", "s_r"))
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
     zoom, whole, surge, path_rate = axes.ravel()
-    end = max(r.x[-1, i_s] for r in runs.values()) + 0.5
-    s = np.linspace(0, end, 400)
-    for ax in (zoom, whole):
-        ax.plot(s, np.sin(s), color="0.6", lw=3, label="path")
+    plane_axes(zoom, whole, max(r.x[-1, i_s] for r in runs.values()) + 0.5)
     for label, run in runs.items():
         early = run.t <= 3.0
         zoom.plot(run.x[early, ix], run.x[early, iy], label=label)
         whole.plot(run.x[:, ix], run.x[:, iy], label=label)
         surge.plot(run.t, run.x[:, iu], label=label)
         path_rate.plot(run.t, run.x[:, i_sr] - run.x[:, i_s], label=label)
-    zoom.set_xlim(-0.3, 2.2)
-    zoom.set_ylim(-0.4, 1.2)
-    zoom.set_title("the first 3 s")
-    for ax in (zoom, whole):
-        ax.set_xlabel("X (m)")
-        ax.set_ylabel("Y (m)")
-        ax.set_aspect("equal")
     zoom.legend(fontsize=7)
     surge.axhline(1.0, color="0.5", lw=0.8)
     surge.set_xlabel("t (s)")
@@ -232,7 +224,5 @@ def _lo_plots(problem: Problem, runs: dict, img) -> list[str]:
     path_rate.set_ylabel("s_r - s")
     surge.legend(fontsize=7)
     fig.suptitle("Figure 5.4: path following by LO-MOMPC (exact, IPOPT)")
-    fig.tight_layout()
-    fig.savefig(img / "lo_mompc.png", dpi=110)
-    plt.close(fig)
+    save(fig, img / "lo_mompc.png")
     return ["## Figures", "", "![LO-MOMPC](img/lo_mompc.png)", ""]

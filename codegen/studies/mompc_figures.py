@@ -20,6 +20,9 @@ from ..status import DIVERGED, RECOVERED
 BETAS = (0.1, 1.0, 10.0)  # the three cases of Figure 5.1 (the text prints no values)
 ON_PATH = 0.05            # m: converged once the path error stays below this
 TRANSIENT = 10.0          # s: the surge is judged after this
+PERTURBED = 4             # perturbed starts of the first scenario (seed 0, as tune's)
+# the gauss-newton preset's own settings (the problem file's tuned ones differ)
+SHIPPED = {"hessian": "exact", "gn_iterations": 2, "line_search": 1}
 NEEDS = {"states": ("X", "Y", "psi", "u", "s", "s_r"), "inputs": ("v_s",),
          "parameters": ("beta", "feedforward")}
 
@@ -97,7 +100,7 @@ def mompc_report(problem: Problem, scenarios: list[str], horizons: list[int], ro
     first = scenarios[0]
     cases = [(first, b, 1.0) for b in BETAS] + [(first, 1.0, 0.0)] + \
         [(sc, 1.0, 1.0) for sc in scenarios[1:]]
-    total = 3 * len(cases) + (0 if no_timing else 1)
+    total = 3 * len(cases) + 1 + PERTURBED + (0 if no_timing else 1)
     done = [0]
 
     def tick():
@@ -133,6 +136,22 @@ def mompc_report(problem: Problem, scenarios: list[str], horizons: list[int], ro
                          fmt(f["path_rms"]), fmt(f["path_late"]), f"{f['surge_mean']:.4f}",
                          fmt(f["surge_dev"]), fmt(f["margin"]), f"{f['lag']:.2f}",
                          f"{dev:.1e}" if label == "C" else "", str(lost)])
+    # the gauss-newton preset as the family ships it, instead of the problem file's settings
+    from ..check.closed_loop import RunSettings
+    from ..check.harness import build_harness
+    gen = generated_for(problem, first, None, root, **SHIPPED)
+    params = base.copy()
+    work = root / "mompc-runs" / gen.path.name / "default"
+    work.mkdir(parents=True, exist_ok=True)
+    c = build_harness(gen, root).closed_loop(RunSettings.from_scenario(problem, gen.scenario),
+                                             work, params=params)
+    f = figures(problem, c)
+    lost = int(np.sum((c.status & (DIVERGED | RECOVERED)) != 0))
+    rows.append([first, "1", "1", "C, the gauss-newton preset as shipped",
+                 f"{f['reached']:g}", fmt(f["path_rms"]), fmt(f["path_late"]),
+                 f"{f['surge_mean']:.4f}", fmt(f["surge_dev"]), fmt(f["margin"]),
+                 f"{f['lag']:.2f}", "", str(lost)])
+    tick()
     lines += ["## Closed loops (Figures 5.1 to 5.3 in numbers)", ""]
     lines += table(["scenario", "beta", "feedforward", "controller", "on the path from (s)",
                     "RMS path error (m)", f"max path error after {TRANSIENT:g} s (m)",
@@ -143,12 +162,96 @@ def mompc_report(problem: Problem, scenarios: list[str], horizons: list[int], ro
               f"{ON_PATH} m. `least bound distance`: the smallest distance of an applied input "
               "to its bound (positive: inside every range). `s_r - s`: how far the path "
               "parameter trails the speed assignment's.", ""]
+    lines += _perturbed(problem, first, root, tick)
+    lines += ["## What the text leaves open, and what the example chose", "",
+              "- The values of beta in Figure 5.1 are not printed: 0.1, 1 and 10 (Figure 5.2 "
+              "is for beta = 1). beta is a runtime parameter of the generated solver.",
+              "- v_s is bounded from below only (Forward Motion); the example bounds it to "
+              "[0, 2] 1/s, twice the largest nominal rate 1 / |p'(s)| = 1 (Figure 5.3: it "
+              "touches both sides in the first second only).",
+              "- P2 is printed with 8 entries for the 7 components of xi: its first 7 are "
+              "used.",
+              "- The terminal costs E1, E2 have no input, while xi_p depends on s' = v_s: E1 "
+              "takes the nominal rate s' = u_r / |p'(s)| (P1 weighs those entries by 1e-3).",
+              "- The input cost |w|_R1: penalized from zero as printed (`feedforward` 0), the "
+              "exact WS-MOMPC holds the surge at 0.80 m/s (table above): at 1 m/s the drag is "
+              "268 N, whose 1e-3 penalty (72 per second) outweighs Q2's 1e3 on the surge "
+              "error. Figure 5.2 shows 1 m/s, so the example penalizes the thrust relative to "
+              "the force that holds the vehicle on the path at u_r ((5.46) at steady speed, "
+              "`feedforward` 1).",
+              "- The solver: the dissertation solved (5.24e) by a trust-region dogleg; here the "
+              "generated C/GMRES family's shifted Gauss-Newton step with the stage cost's "
+              "Hessian (`hessian=gauss_newton`, set in the problem file). `tune` (judging the "
+              "output errors: the path error at the vehicle's own s, the surge error) finds no "
+              "setting that tracks its ten cases within 1.25x of the exact WS-MOMPC "
+              "(docs/tuned/falcon_mompc.md; the perturbed start p4 above fails every one); its "
+              "fallback (one Newton step, no halving) recovers twice on sine-offset, so the "
+              "example keeps the preset's two steps. With the preset as shipped (the "
+              "Hamiltonian's Hessian convexified by the Gershgorin shift) the surge settles "
+              "lower and oscillates (row above).", ""]
     img = Path("docs/img")
     lines += _plots(problem, runs, first, img)
     if not no_timing:
         lines += _time_and_size(problem, first, root)
         tick()
     return "\n".join(lines) + "\n"
+
+
+def plane_axes(zoom, whole, end: float) -> None:
+    """The path p(s) = (s, sin s) up to s = end on a zoom of the first metres and the whole
+    plane, labelled, equal scales."""
+    s = np.linspace(0, end, 400)
+    for ax in (zoom, whole):
+        ax.plot(s, np.sin(s), color="0.6", lw=3, label="path p(s) = (s, sin s)")
+        ax.set_xlabel("X (m)")
+        ax.set_ylabel("Y (m)")
+        ax.set_aspect("equal")
+    zoom.set_xlim(-0.3, 2.2)
+    zoom.set_ylim(-0.4, 1.2)
+    zoom.set_title("the first 3 s")
+
+
+def save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _perturbed(problem: Problem, scenario: str, root: Path, tick) -> list[str]:
+    """The C against the exact WS-MOMPC from tune's perturbed starts: MSE of each output
+    error, and the suboptimality of the C's plans on the exact OCP at every sample."""
+    from ..check.verify import verify
+    from .vehicles import perturbed_starts
+    labels = problem.error_labels
+    rows, beyond, medians = [], [], []
+    for k, x0 in enumerate(perturbed_starts(problem, scenario, PERTURBED, 0)):
+        r = verify(problem, scenario, x0=x0, root=root, oracle="barrier")
+        ratios = {lab: r["mse"][lab] / r["oracle_mse"][lab] for lab in labels}
+        rows.append([f"p{k + 1}", " ".join(f"{v:.2f}" for v in x0),
+                     " / ".join(fmt(r["mse"][lab]) for lab in labels),
+                     " / ".join(fmt(r["oracle_mse"][lab]) for lab in labels),
+                     " / ".join(f"{ratios[lab]:.2f}" for lab in labels),
+                     fmt(r["suboptimality"]["median"]), fmt(r["suboptimality"]["max"]),
+                     "yes" if r["passed"] else "no"])
+        medians.append(r["suboptimality"]["median"])
+        if max(ratios.values()) > 1.25:
+            beyond.append(f"p{k + 1} (" + ", ".join(f"{lab} {v:.2f}x" for lab, v in
+                                                   ratios.items()) + ")")
+        tick()
+    out = [f"## From perturbed starts ({scenario}, seed 0: the starts `tune` judges)", "",
+           f"MSE of {' / '.join(labels)} over the run; `suboptimality`: (J(U_k) - J*_k) / "
+           "|J*_k| of the C's plan at every sample against IPOPT from the same state; `C vs "
+           "Python`: verify passed (closed loop and replay within 1e-8).", ""]
+    out += table(["start", "x0", "C", "exact", "ratio C / exact", "suboptimality median",
+                  "suboptimality max", "C vs Python"], rows) + [""]
+    if beyond:
+        out += ["Beyond tune's 1.25x: " + "; ".join(beyond) + f". The median "
+                f"suboptimality of the C's plans stays at or below {max(medians):.1e} on every "
+                "start: the C solves the same OCP as IPOPT at each sample, and the two closed "
+                "loops part in the transient of a non-convex problem (the path parameter lets "
+                "each trade the path error against the surge).", ""]
+    return out
 
 
 def _plots(problem: Problem, runs: dict, sc: str, img: Path) -> list[str]:
@@ -158,13 +261,11 @@ def _plots(problem: Problem, runs: dict, sc: str, img: Path) -> list[str]:
     img.mkdir(parents=True, exist_ok=True)
     names = problem.state_names
     ix, iy, iu = (names.index(n) for n in ("X", "Y", "u"))
-    s = np.linspace(0, max(r[0].x[-1, names.index("s")] for r in runs.values()) + 0.5, 400)
     fig = plt.figure(figsize=(11, 7))
     zoom, whole = fig.add_subplot(2, 2, 1), fig.add_subplot(2, 1, 2)
     weight = fig.add_subplot(2, 2, 2)
     k_alpha = [k for k, _, _ in problem.held_values][0]
-    for ax in (zoom, whole):
-        ax.plot(s, np.sin(s), color="0.6", lw=3, label="path p(s) = (s, sin s)")
+    plane_axes(zoom, whole, max(r[0].x[-1, names.index("s")] for r in runs.values()) + 0.5)
     for beta in BETAS:
         c, ipopt = runs[(sc, beta, 1.0)]
         early = c.t <= 3.0
@@ -176,22 +277,13 @@ def _plots(problem: Problem, runs: dict, sc: str, img: Path) -> list[str]:
         params[[p.name for p in problem.parameter_specs].index("beta")] = beta
         alpha = [problem.hold(x, params)[k_alpha] for x in c.x]
         weight.plot(c.t, alpha, color=line.get_color(), label=f"beta = {beta:g}")
-    zoom.set_xlim(-0.3, 2.2)
-    zoom.set_ylim(-0.4, 1.2)
-    zoom.set_title("the first 3 s")
     weight.set_xlim(0, 5)
     weight.set_xlabel("t (s)")
     weight.set_ylabel("alpha (5.18)")
     weight.legend(fontsize=7)
-    for ax in (zoom, whole):
-        ax.set_xlabel("X (m)")
-        ax.set_ylabel("Y (m)")
-        ax.set_aspect("equal")
     zoom.legend(fontsize=6)
     fig.suptitle("Figure 5.1: path following by WS-MOMPC (C solid, exact dotted)")
-    fig.tight_layout()
-    fig.savefig(img / "mompc_path.png", dpi=110)
-    plt.close(fig)
+    save(fig, img / "mompc_path.png")
 
     c, ipopt = runs[(sc, 1.0, 1.0)]
     printed_c, printed_exact = runs[(sc, 1.0, 0.0)]
@@ -205,9 +297,7 @@ def _plots(problem: Problem, runs: dict, sc: str, img: Path) -> list[str]:
     ax.set_ylabel("u (m/s)")
     ax.legend(fontsize=7)
     ax.set_title("Figure 5.2: surge velocity, beta = 1")
-    fig.tight_layout()
-    fig.savefig(img / "mompc_surge.png", dpi=110)
-    plt.close(fig)
+    save(fig, img / "mompc_surge.png")
 
     fig, axes = plt.subplots(problem.nu, 1, figsize=(10, 8), sharex=True)
     for k, (ax, spec) in enumerate(zip(axes, problem.input_specs)):
@@ -219,9 +309,7 @@ def _plots(problem: Problem, runs: dict, sc: str, img: Path) -> list[str]:
     axes[0].legend(fontsize=7)
     axes[0].set_title("Figure 5.3: inputs of the augmented system, beta = 1 (bounds in red)")
     axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(img / "mompc_inputs.png", dpi=110)
-    plt.close(fig)
+    save(fig, img / "mompc_inputs.png")
     return ["## Figures", "", "![path](img/mompc_path.png)", "", "![surge](img/mompc_surge.png)",
             "", "![inputs](img/mompc_inputs.png)", ""]
 

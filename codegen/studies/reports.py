@@ -58,7 +58,7 @@ def verification_table(problem: Problem, scenarios: list[str], horizons: list[in
     starts = [None] + (["reference"] if all(k is not None for k in problem.reference_targets())
                        else [])
     cases = [(sc, N, x0) for x0 in starts for sc in scenarios for N in horizons]
-    labels = [lab for lab, *_ in problem.tracking]
+    labels = problem.error_labels
     rows = []
     for k, (sc, N, x0) in enumerate(cases):
         r = verify(problem.replace(N=N), sc, choice.preset, x0=x0, root=root,
@@ -91,7 +91,7 @@ def oracle_table(problem: Problem, scenarios: list[str], horizons: list[int],
                  bounds: str = "barrier") -> str:
     """Oracle MSE against the generated solver's MSE and suboptimality, scenarios x horizons,
     from each scenario's x0."""
-    labels = [lab for lab, *_ in problem.tracking]
+    labels = problem.error_labels
     judged = problem.judged_outputs
     rows = []
     cases = [(sc, N) for sc in scenarios for N in horizons]
