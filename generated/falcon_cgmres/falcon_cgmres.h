@@ -166,7 +166,7 @@ falcon_cgmres_status falcon_cgmres_update_tick(falcon_cgmres_workspace *ws, falc
                         const falcon_cgmres_real x[FALCON_CGMRES_NX], falcon_cgmres_real u[FALCON_CGMRES_NU]);
 
 /* Runtime settings; a non-finite value is refused (FALCON_CGMRES_NONFINITE_INPUT), and so is a
- * negative weight (FALCON_CGMRES_BAD_ARGUMENT). */
+ * negative weight or a sample value's index (FALCON_CGMRES_BAD_ARGUMENT). */
 falcon_cgmres_status falcon_cgmres_set_parameter(falcon_cgmres_workspace *ws, int index, falcon_cgmres_real value);
 falcon_cgmres_status falcon_cgmres_set_weight(falcon_cgmres_workspace *ws, int index, falcon_cgmres_real value);
 

@@ -155,7 +155,7 @@ unicycle_status unicycle_update_tick(unicycle_workspace *ws, unicycle_tick tick,
                         const unicycle_real x[UNICYCLE_NX], unicycle_real u[UNICYCLE_NU]);
 
 /* Runtime settings; a non-finite value is refused (UNICYCLE_NONFINITE_INPUT), and so is a
- * negative weight (UNICYCLE_BAD_ARGUMENT). */
+ * negative weight or a sample value's index (UNICYCLE_BAD_ARGUMENT). */
 unicycle_status unicycle_set_parameter(unicycle_workspace *ws, int index, unicycle_real value);
 unicycle_status unicycle_set_weight(unicycle_workspace *ws, int index, unicycle_real value);
 
