@@ -14,7 +14,7 @@ the measured state at every sample and held over the horizon (Algorithm 3, step 
 Choices the text leaves open (docs/mompc.md):
 - v_s in [0, 2] 1/s (the text bounds v_s from below only; 2 is twice the largest nominal rate);
 - the terminal costs have no input, so E1's velocity entries take the nominal rate
-  s' = u_r / |p'(s)| (P1 weights them by 1e-3);
+  s' = u_r / |p'(s)| (P1 weighs them by 1e-3);
 - P2 is printed with 8 entries for the 7 of xi; its first 7 are used;
 - the thrust is penalized relative to the force that holds the vehicle on the manifold at
   u_r ((5.46) at steady speed; parameter feedforward = 1): with the thrust penalized from zero
