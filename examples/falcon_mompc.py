@@ -95,7 +95,8 @@ def make_problem(name="falcon_mompc", horizon=10):
                               description="p(s) = (s, sin s) from x0 = [0.5, 0, ...], s(0) = 0"))
     ocp.add_scenario(Scenario("sine-offset", lambda t: [], x0=[-1.0, 1.5, 1.0, 0.3, 0.0, 0.0,
                                                                0.0, 0.0],
-                              duration=30.0, description="a start off the path, heading away"))
+                              duration=30.0,
+                              description="a start 1.8 m off the path, surging at 0.3 m/s"))
     return ocp
 
 
