@@ -241,7 +241,8 @@ def parser() -> argparse.ArgumentParser:
                     help="timed updates per solver and horizon at least (closed loops repeated)")
     bn.add_argument("--peers", action="store_true",
                     help="also run CasADi+IPOPT, CasADi sqpmethod and the Optimization Engine "
-                         "(PANOC; needs opengen and cargo) at N = --peer-horizon")
+                         "(PANOC; needs opengen and cargo) and acados SQP-RTI in its own cached "
+                         "environment, at N = --peer-horizon")
     bn.add_argument("--peer-horizon", type=_positive_int, default=10, metavar="N")
     bn.add_argument("--json", action="store_true", help="print one JSON object")
     bn.add_argument("-o", "--output", default=None, metavar="FILE.md",
@@ -708,6 +709,17 @@ def cmd_bench(args) -> int:
             report["peers"].append(peers.optimization_engine(gen, settings, root / "open"))
         else:
             print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
+        from .studies import acados_peer
+        progress = Progress("acados")
+        report["acados"] = []
+        for i, config in enumerate(acados_peer.CONFIGS):
+            report["acados"].append(acados_peer.run(gen, settings, config, root,
+                                                    args.min_updates))
+            progress(i + 1, len(acados_peer.CONFIGS))
+        ours = report["peers"][0]  # the default preset's C, measured earlier in this run
+        report["acados_baseline"] = {"solver": ours["peer"], "N": args.peer_horizon,
+                                     "median_us": ours["median_ms"] * 1e3,
+                                     "p99_us": ours["p99_ms"] * 1e3, "mse": ours["mse"]}
     command = _command_line("bench", args)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

@@ -262,9 +262,50 @@ def markdown(report: dict, command: str, machine: str, version: str) -> str:
                          f"{p['max_ms']:.4g}", p["failures"],
                          *[f"{v:.3g}" for v in p["mse"].values()]] for p in report["peers"]])
         lines.append("")
+    if report.get("acados"):
+        lines += acados_markdown(report["acados"], report["acados_baseline"])
     lines += ["## The dissertation's figures (MATLAB, Intel i7-3520M: other hardware, for "
               "reference only)", ""]
     lines += table(["method", "N = 3", "N = 5", "N = 10", "N = 20"],
                    [[name, *[f"{t[n] * 1e3:.1f} ms" if n in t else "-" for n in (3, 5, 10, 20)]]
                     for name, t in DISSERTATION])
     return "\n".join(lines + [""])
+
+
+def acados_markdown(rows: list[dict], ours: dict) -> list[str]:
+    """The acados table of `bench --peers` and the ratios of our default to its fastest."""
+    from .acados_peer import ACADOS_PACKAGE, INIT_ITERATIONS
+    labels = list(ours["mse"])
+    lines = [f"## acados SQP-RTI on the same OCP (N = {ours['N']}, same run)", "",
+             f"acados from `{ACADOS_PACKAGE}` in an environment of its own (it bundles its "
+             "casadi). The same discretized OCP: the problem's Euler step as acados' discrete "
+             "dynamics, the same stage and terminal costs (rebuilt in acados' casadi from tapes "
+             "of ours; the linear least-squares form from their constant Hessian), hard input "
+             "bounds, the measured state by the bounds of stage 0. A C driver runs the closed "
+             "loop as our harness does (the same RK4 plant); every update shifts the iterate by "
+             "one stage, runs the preparation phase (rti_phase 1), sets the measured state and "
+             "runs the feedback phase (rti_phase 2). Times are acados' own timers (time_tot of "
+             f"each phase; wall: clock_gettime around the feedback call). First sample: "
+             f"{INIT_ITERATIONS} SQP-RTI iterations.", ""]
+    lines += table(["configuration", "updates", "feedback median us", "feedback p99 us",
+                    "preparation median us", "preparation p99 us", "total median us",
+                    "feedback wall median us", "failures", "inputs in bounds"]
+                   + [f"MSE {k}" for k in labels],
+                   [[r["peer"], r["updates"], f"{r['feedback_median_us']:.1f}",
+                     f"{r['feedback_p99_us']:.1f}", f"{r['preparation_median_us']:.1f}",
+                     f"{r['preparation_p99_us']:.1f}", f"{r['total_median_us']:.1f}",
+                     f"{r['feedback_wall_median_us']:.2f}", r["failures"],
+                     "yes" if r["inputs_inside_bounds"] else "no",
+                     *[f"{r['mse'][k]:.3g}" for k in labels]] for r in rows])
+    fast = min(rows, key=lambda r: r["feedback_median_us"])
+    ratio = fast["feedback_median_us"] / ours["median_us"]
+    mse = {k: ours["mse"][k] / fast["mse"][k] if fast["mse"][k] > 0 else math.nan
+           for k in labels}
+    lines += ["", f"Ours ({ours['solver']}): the whole update {ours['median_us']:.2f} us "
+              f"median, {ours['p99_us']:.2f} us p99. acados' fastest feedback phase "
+              f"({fast['peer']}): {fast['feedback_median_us']:.1f} us median, so our update "
+              f"is **{ratio:.1f}x** faster than its feedback phase alone "
+              f"({fast['total_median_us'] / ours['median_us']:.1f}x than its preparation plus "
+              "feedback). MSE ours / acados': "
+              + ", ".join(f"{k} {v:.3f}" for k, v in mse.items()) + ".", ""]
+    return lines
