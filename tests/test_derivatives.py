@@ -125,3 +125,30 @@ def test_reference_is_continuous_and_consistent(falcon):
             assert abs(num / (2 * h) - p[5]) < 1e-6  # r_d = d psi_d / dt
             assert abs(pdot[2] - p[5]) < 1e-12      # exact derivative of psi_d
 
+
+
+@pytest.mark.parametrize("hessian", ["gauss_newton", "exact"])
+def test_chord_backward_step_reproduces_the_factorizing_step(falcon, hessian):
+    """riccati_backward_vector with riccati_backward's K and LDL' factor gives the same
+    costate and feedforward as the factorizing step for any right-hand side (K'(B'p - r) =
+    Rux'k): a chord step solves the same LQ model with a new right-hand side."""
+    ocp = OcpFunctions(falcon)
+    rng = np.random.default_rng(4)
+    nx, nu = falcon.nx, falcon.nu
+    spA, spB = ocp.jacobian_sparsity
+    x, u, p = rng.normal(size=nx), rng.normal(size=nu), rng.normal(size=falcon.nref)
+    lam, A, B = rng.normal(size=nx), rng.normal(size=spA.nnz()), rng.normal(size=spB.nnz())
+    G = rng.normal(size=(nx, nx))
+    Pp = (G @ G.T)[np.triu_indices(nx)]
+    pv, Sigma, r = rng.normal(size=nx), rng.uniform(1, 2, size=nu), rng.normal(size=nu)
+    args = (x, u, p, 0.1, falcon.default_parameters(), falcon.default_weights(), lam, A, B,
+            Pp, pv, Sigma)
+    _, p1, K, k1, LD = (np.array(o).ravel() for o in ocp.riccati_backward(hessian, True)(*args, r))
+    p2, k2 = (np.array(o).ravel() for o in ocp.riccati_backward_vector(A, B, 0.1, K, LD, pv, r))
+    np.testing.assert_allclose(p2, p1, rtol=1e-10, atol=1e-10 * np.abs(p1).max())
+    np.testing.assert_allclose(k2, k1, rtol=1e-10, atol=1e-10 * np.abs(k1).max())
+    r2 = rng.normal(size=nu)
+    _, p3, _, k3, _ = (np.array(o).ravel() for o in ocp.riccati_backward(hessian, True)(*args, r2))
+    p4, k4 = (np.array(o).ravel() for o in ocp.riccati_backward_vector(A, B, 0.1, K, LD, pv, r2))
+    np.testing.assert_allclose(p4, p3, rtol=1e-10, atol=1e-10 * np.abs(p3).max())
+    np.testing.assert_allclose(k4, k3, rtol=1e-10, atol=1e-10 * np.abs(k3).max())

@@ -90,3 +90,13 @@ def test_every_small_problem_runs_in_c_as_in_python(build_root, name):
     report = verify(small_problem(name), root=build_root)
     assert report["passed"], report["failures"]
     assert report["initialized"]
+
+
+@pytest.mark.parametrize("name", ["angle", "param_rk4", "one_sided", "mixed_runtime"])
+def test_chord_preset_runs_in_c_as_in_python(build_root, name):
+    """The gauss-newton-chord preset (chord steps on the first step's Riccati factors, the
+    barrier logs of products; one log each where a bound is one-sided): closed loop and
+    replay, C against Python."""
+    report = verify(small_problem(name), preset="gauss-newton-chord", root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["initialized"]

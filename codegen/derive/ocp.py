@@ -337,7 +337,8 @@ class OcpFunctions:
         Hessian), upper triangle packed row by row: the start of the Riccati recursion."""
         return self._riccati_functions(hessian)[0]
 
-    def riccati_backward(self, hessian: str = "gauss_newton") -> ca.Function:
+    def riccati_backward(self, hessian: str = "gauss_newton",
+                         factors: bool = False) -> ca.Function:
         """One backward step of the Riccati recursion of the LQ model of the optimality
         system, factorization and solve fused (each factor is used once):
 
@@ -351,20 +352,22 @@ class OcpFunctions:
         to the sum of the magnitudes off the diagonal of its row), so that P stays positive
         semidefinite whatever the curvature of the model. Ruu is factored by an LDL' with
         pivots floored at 1e-10 of its largest diagonal entry. P packed (upper triangle, row
-        by row); A, B by their nonzeros."""
-        return self._riccati_functions(hessian)[1]
+        by row); A, B by their nonzeros. With `factors`, also the factor LD of Ruu (packed
+        by pack_factor), for the chord steps of riccati_backward_vector."""
+        return self._riccati_functions(hessian, factors)[1]
 
-    def riccati_backward_first(self, hessian: str = "gauss_newton") -> ca.Function | None:
+    def riccati_backward_first(self, hessian: str = "gauss_newton",
+                               factors: bool = False) -> ca.Function | None:
         """riccati_backward of stage 0 where first-stage constraints add to its cost."""
-        return self._riccati_functions(hessian)[2]
+        return self._riccati_functions(hessian, factors)[2]
 
-    def _riccati_functions(self, hessian: str):
+    def _riccati_functions(self, hessian: str, factors: bool = False):
         cache = self.__dict__.setdefault("_riccati_cache", {})
-        if hessian not in cache:
-            cache[hessian] = self._make_riccati_functions(hessian)
-        return cache[hessian]
+        if (hessian, factors) not in cache:
+            cache[hessian, factors] = self._make_riccati_functions(hessian, factors)
+        return cache[hessian, factors]
 
-    def _make_riccati_functions(self, hessian: str):
+    def _make_riccati_functions(self, hessian: str, factors: bool):
         if hessian not in ("gauss_newton", "exact"):
             raise ValueError(f"hessian {hessian!r}")
         pr = self.problem
@@ -402,17 +405,21 @@ class OcpFunctions:
             Ruu = R + ca.diag(Sigma) + ca.mtimes(BP, B)
             Rux = S.T + ca.mtimes(BP, A)
             rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
-            sol = ldl_solve(Ruu, rhs)
+            L, d = ldl_factor(Ruu)
+            sol = ldl_apply(L, d, rhs)
             K, k = -sol[:, :nx], -sol[:, nx]
             p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k)
             P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K)
+            outs = [ca.densify(pack_upper(P_new)), ca.densify(p_new),
+                    ca.densify(ca.reshape(K.T, nu * nx, 1)), ca.densify(k)]
+            names = ["P", "pv", "K", "k"]
+            if factors:
+                outs.append(ca.densify(pack_factor(L, d)))
+                names.append("LD")
             return ca.Function(name,
-                               [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r],
-                               [ca.densify(pack_upper(P_new)), ca.densify(p_new),
-                                ca.densify(ca.reshape(K.T, nu * nx, 1)), ca.densify(k)],
+                               [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r], outs,
                                ["x", "u", "p", "dtau", "params", "weights", "lam", "A", "B",
-                                "P_next", "p_next", "Sigma", "r"], ["P", "pv", "K", "k"],
-                               {"cse": True})
+                                "P_next", "p_next", "Sigma", "r"], names, {"cse": True})
 
         name = pr.name
         G = convexified(pr.terminal_cost, end, x)
@@ -422,6 +429,44 @@ class OcpFunctions:
         first_fn = None if self.first_stage_cost is None else \
             backward(path + first, f"{name}_riccati_backward_first")
         return terminal, backward(path, f"{name}_riccati_backward"), first_fn
+
+    @cached_property
+    def riccati_backward_vector(self) -> ca.Function:
+        """The backward step of a chord Newton step, which keeps the Riccati factorization of
+        an earlier step (its A, B, K and the LDL' factor LD of Ruu) and takes a new
+        right-hand side r:
+
+            k = -Ruu^-1 (B' p - r),  p <- A' p + K' (B' p - r)
+
+        (K' (B' p - r) = Rux' k, since K = -Ruu^-1 Rux with the same floored factor)."""
+        pr = self.problem
+        nx, nu = pr.nx, pr.nu
+        dtau = ca.SX.sym("dtau")
+        spA, spB = self.jacobian_sparsity
+        Anz, Bnz = ca.SX.sym("A", spA.nnz()), ca.SX.sym("B", spB.nnz())
+        A, B = self.jacobian_matrices(dtau, Anz, Bnz)
+        Kv, LD = ca.SX.sym("K", nu * nx), ca.SX.sym("LD", nu * (nu + 1) // 2)
+        pv, r = ca.SX.sym("p", nx), ca.SX.sym("r", nu)
+        K = ca.reshape(Kv, nx, nu).T
+        L, d = unpack_factor(LD, nu)
+        g = ca.mtimes(B.T, pv) - r
+        k = -ldl_apply(L, d, g)
+        p_new = ca.mtimes(A.T, pv) + ca.mtimes(K.T, g)
+        return ca.Function(f"{pr.name}_riccati_backward_vector", [Anz, Bnz, dtau, Kv, LD, pv, r],
+                           [ca.densify(p_new), ca.densify(k)],
+                           ["A", "B", "dtau", "K", "LD", "p_next", "r"], ["pv", "k"],
+                           {"cse": True})
+
+    @cached_property
+    def residual_cost(self) -> ca.Function:
+        """(U, x0, P, dtau, params, weights) -> (F0, J): the residual and the cost in one pass
+        (what a chord Newton step needs of the new plan)."""
+        U, x0, P, dtau, th, w = self._horizon_symbols
+        F = self.residual(U, x0, P, dtau, th, w)
+        J = self.cost(U, x0, P, dtau, th, w)
+        return ca.Function(f"{self.problem.name}_residual_cost", [U, x0, P, dtau, th, w],
+                           [F, J], ["U", "x0", "P", "dtau", "params", "weights"], ["F", "J"],
+                           {"cse": True})
 
     @cached_property
     def riccati_forward(self) -> ca.Function:
@@ -478,9 +523,10 @@ def unpack_upper(v: ca.SX, n: int) -> ca.SX:
     return M
 
 
-def ldl_solve(M: ca.SX, rhs: ca.SX, floor: float = 1e-10) -> ca.SX:
-    """M^-1 rhs by a symbolic LDL' of the small symmetric M, every pivot at least `floor`
-    times the largest diagonal magnitude (so an indefinite M still gives a finite step)."""
+def ldl_factor(M: ca.SX, floor: float = 1e-10) -> tuple[list, list]:
+    """A symbolic LDL' of the small symmetric M (L unit lower, as rows of lists; d the
+    pivots), every pivot at least `floor` times the largest diagonal magnitude (so an
+    indefinite M still gives a finite step)."""
     n = M.size1()
     scale = ca.fabs(M[0, 0])
     for j in range(1, n):
@@ -498,6 +544,12 @@ def ldl_solve(M: ca.SX, rhs: ca.SX, floor: float = 1e-10) -> ca.SX:
             for k in range(j):
                 s = s - L[i][k] * L[j][k] * d[k]
             L[i][j] = s / d[j]
+    return L, d
+
+
+def ldl_apply(L: list, d: list, rhs: ca.SX) -> ca.SX:
+    """M^-1 rhs from the factor of ldl_factor."""
+    n = len(d)
     cols = []
     for c in range(rhs.size2()):
         y = [None] * n
@@ -515,3 +567,20 @@ def ldl_solve(M: ca.SX, rhs: ca.SX, floor: float = 1e-10) -> ca.SX:
             xs[i] = s
         cols.append(ca.vertcat(*xs))
     return ca.horzcat(*cols)
+
+
+def pack_factor(L: list, d: list) -> ca.SX:
+    """The strict lower triangle of L row by row, then the pivots d."""
+    n = len(d)
+    return ca.vertcat(*[L[i][j] for i in range(n) for j in range(i)], *d)
+
+
+def unpack_factor(v: ca.SX, n: int) -> tuple[list, list]:
+    """(L, d) of a factor packed by pack_factor."""
+    L = [[ca.SX(1) if i == j else ca.SX(0) for j in range(n)] for i in range(n)]
+    k = 0
+    for i in range(n):
+        for j in range(i):
+            L[i][j] = v[k]
+            k += 1
+    return L, [v[k + i] for i in range(n)]

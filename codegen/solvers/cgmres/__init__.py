@@ -9,7 +9,7 @@ from ...derive.constraints import of_stage
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
-from .options import CGMRESOptions
+from .options import CGMRESOptions, barrier_chunk
 from .reference import BOTH, CGMRESController, bound_kind
 
 __all__ = ["FAMILY", "CGMRESOptions", "CGMRESController", "bound_kind", "BOTH"]
@@ -56,12 +56,13 @@ class CgmresFamily(SolverFamily):
 
     def floor_function(self, problem, options):
         if options.step == "gauss_newton":  # the linearizations (no plain residual per update)
-            return f"{problem.name}_residual_lin", options.gn_iterations
+            return (f"{problem.name}_residual_lin",
+                    1 if options.reuse_factorization else options.gn_iterations)
         return f"{problem.name}_residual", options.evals_per_update
 
     def tune_candidates(self, problem):
         """The gauss-newton step over its budget (Hessian, Newton steps, trial lengths; the
-        preset's own settings first), then the continuation presets."""
+        preset's own settings first), its chord variants, then the continuation presets."""
         base = self.presets["gauss-newton"]
         out = [("gauss-newton", {})]
         for hessian in ("gauss_newton", "exact"):
@@ -71,6 +72,15 @@ class CgmresFamily(SolverFamily):
                                               ("line_search", ls)) if getattr(base, k) != v}
                     if diff:
                         out.append(("gauss-newton", diff))
+        # the chord variants (gauss-newton-chord's options): cheaper, lose the hardest starts
+        # of some vehicles (docs/vehicles_chord.md)
+        chord = {"reuse_factorization": True, "barrier_log_products": True}
+        for hessian in ("gauss_newton", "exact"):
+            for gn in (2, 3):
+                for ls in (0, 1):
+                    diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
+                                              ("line_search", ls)) if getattr(base, k) != v}
+                    out.append(("gauss-newton", {**diff, **chord}))
         return out + [("robust", {}), ("dissertation", {})]
 
     def calls_per_update(self, problem, options):
@@ -78,12 +88,16 @@ class CgmresFamily(SolverFamily):
         calls = {f"{p}_reference": 1} if problem.reference_mode == "compiled" else {}
         if options.step == "gauss_newton":
             gn = options.gn_iterations
-            calls.update({f"{p}_residual_lin": gn, f"{p}_terminal_hessian": gn,
-                          f"{p}_riccati_backward": gn * N, f"{p}_riccati_forward": gn * N,
+            full = 1 if options.reuse_factorization else gn  # steps that factorize
+            calls.update({f"{p}_residual_lin": full, f"{p}_terminal_hessian": full,
+                          f"{p}_riccati_backward": full * N, f"{p}_riccati_forward": gn * N,
                           f"{p}_cost": gn * options.line_search})
+            if gn > full:
+                calls.update({f"{p}_residual_cost": gn - full,
+                              f"{p}_riccati_backward_vector": (gn - full) * N})
             if of_stage(problem, "first"):
-                calls[f"{p}_riccati_backward"] -= gn
-                calls[f"{p}_riccati_backward_first"] = gn
+                calls[f"{p}_riccati_backward"] -= full
+                calls[f"{p}_riccati_backward_first"] = full
         else:
             calls[f"{p}_residual"] = options.evals_per_update
         if problem.general_constraints:
@@ -104,10 +118,13 @@ class CgmresFamily(SolverFamily):
     def model_functions(self, problem, options, ocp, scenario) -> list:
         functions = [ocp.residual, ocp.cost]
         if options.step == "gauss_newton":
+            reuse = options.reuse_factorization
             functions += [ocp.residual_lin, ocp.terminal_hessian(options.hessian),
-                          ocp.riccati_backward(options.hessian), ocp.riccati_forward]
-            if ocp.riccati_backward_first(options.hessian) is not None:
-                functions.append(ocp.riccati_backward_first(options.hessian))
+                          ocp.riccati_backward(options.hessian, reuse), ocp.riccati_forward]
+            if reuse:
+                functions += [ocp.residual_cost, ocp.riccati_backward_vector]
+            if ocp.riccati_backward_first(options.hessian, reuse) is not None:
+                functions.append(ocp.riccati_backward_first(options.hessian, reuse))
         if ocp.violation is not None:
             functions.append(ocp.violation)
         if ocp.hold is not None:
@@ -134,6 +151,9 @@ class CgmresFamily(SolverFamily):
             "constraints": ocp.violation is not None,
             "first_stage": ocp.first_stage_cost is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
+            "nfactor": problem.nu * (problem.nu + 1) // 2,
+            "barrier_chunk": barrier_chunk(problem, options.margin)
+            if options.barrier_log_products else 1,
             "nun": n, "kdim": max(options.k_max, options.corrector_k,
                                   options.init_krylov_dim or n),
             "init_kdim": options.init_krylov_dim or n,

@@ -24,6 +24,14 @@ class CGMRESOptions:
                            "cost's Hessian (Gauss-Newton) or the Hamiltonian's, convexified by "
                            "the Gershgorin shift", kind="choice",
                            choices=("gauss_newton", "exact"))
+    reuse_factorization: bool = setting(False, "gauss_newton: the Newton steps after the "
+                                        "first of an update reuse its Riccati factorization "
+                                        "(chord steps: new residual and right-hand side, the "
+                                        "first step's LQ model)", kind="bool")
+    barrier_log_products: bool = setting(False, "the barrier sum takes one log of the "
+                                         "product of as many distance factors as stay normal "
+                                         "numbers in float (barrier_chunk), not one log each",
+                                         kind="bool")
     line_search: int = setting(0, "gauss_newton: step halvings tried on the barrier cost "
                                "(Armijo), all evaluated (constant time); 0: full steps",
                                kind="integer", minimum=0, c="LINE_SEARCH")
@@ -81,6 +89,9 @@ class CGMRESOptions:
             if getattr(self, name) > n:
                 raise ProblemError(f"solver option {name} = {getattr(self, name)}: at most "
                                    f"N * nu = {n} (the number of unknowns)")
+        if self.reuse_factorization and self.step != "gauss_newton":
+            raise ProblemError("solver option reuse_factorization: only for step = "
+                               "gauss_newton (the continuation step has no factorization)")
         for inp in problem.input_specs:
             width = inp.upper - inp.lower
             if math.isfinite(width) and self.fd_step > 1e-3 * width:
@@ -133,6 +144,12 @@ PRESETS = {
                                   recovery="reinit", residual_bound=0.0, gn_iterations=2,
                                   hessian="exact", line_search=1),
 }
+# gauss-newton with its second Newton step a chord step on the first's Riccati factorization
+# and the barrier sum's logs taken of products of distance factors: about 30 % fewer
+# instructions per update (docs/benchmarks.md), checked on the vehicles table
+# (docs/vehicles_chord.md); not the default until the other tables are rerun with it.
+PRESETS["gauss-newton-chord"] = replace(PRESETS["gauss-newton"], reuse_factorization=True,
+                                        barrier_log_products=True)
 DEFAULT_PRESET = "gauss-newton"
 
 # Variants compared by `nmpc-codegen report variants` (docs/robust_cgmres.md): name ->
@@ -218,3 +235,27 @@ def options_for(problem, preset, single_precision: bool, merged: dict,
             if widths and opts.fd_step > 1e-3 * min(widths):
                 opts = replace(opts, fd_step=float(f"{1e-3 * min(widths):.2g}"))
     return opts.validated(problem)
+
+
+# Products of distance factors stay within 2^+-LOG_PRODUCT_RANGE: normal in float and double.
+LOG_PRODUCT_RANGE = 100.0
+
+
+def barrier_chunk(problem, margin: float) -> int:
+    """How many consecutive unknowns share one log in the barrier sum (the log of the
+    product of their distance factors): as many as keep any such product, at inputs at least
+    `margin` inside their boxes, within 2^+-LOG_PRODUCT_RANGE; 1 (a log each) when an input
+    has a one-sided bound (its distance is unbounded)."""
+    worst = 0.0
+    for inp in problem.input_specs:
+        lo, hi = math.isfinite(inp.lower), math.isfinite(inp.upper)
+        if lo != hi:
+            return 1
+        if lo and hi:
+            width = inp.upper - inp.lower
+            smallest = margin * max(width - margin, margin)
+            worst = max(worst, abs(math.log2(smallest)), abs(2.0 * math.log2(width / 2.0)))
+    if worst == 0.0:
+        return problem.N * problem.nu
+    return max(1, min(problem.N * problem.nu, int(LOG_PRODUCT_RANGE // worst)))
+

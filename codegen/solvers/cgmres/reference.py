@@ -31,7 +31,7 @@ from ...status import (BAD_ARGUMENT, BAD_TIME, CLIPPED, DIVERGED, FALLBACK, NO_R
                        NONFINITE_INPUT, NOT_INITIALIZED, OK, RECOVERED, SOFT_ACTIVE)
 from ...vec import dot, norm
 from ..numerics import gmres
-from .options import CGMRESOptions
+from .options import CGMRESOptions, barrier_chunk
 
 
 # residual_bound = 0: DIVERGED above max(AUTO_RESIDUAL_FLOOR, AUTO_RESIDUAL_FACTOR times the
@@ -58,10 +58,13 @@ class CGMRESController:
         if options.step == "gauss_newton":
             self._residual_lin = self.ocp.residual_lin
             self._terminal_hessian = self.ocp.terminal_hessian(options.hessian)
-            self._backward = self.ocp.riccati_backward(options.hessian)
-            self._backward_first = self.ocp.riccati_backward_first(options.hessian) or \
-                self._backward
+            reuse = options.reuse_factorization
+            self._backward = self.ocp.riccati_backward(options.hessian, reuse)
+            self._backward_first = self.ocp.riccati_backward_first(options.hessian, reuse) \
+                or self._backward
             self._forward = self.ocp.riccati_forward
+            self._backward_vector = self.ocp.riccati_backward_vector \
+                if options.reuse_factorization else None
         self._fallback = self.ocp.fallback
         self._violation = self.ocp.violation
         self.constraint_violation = 0.0  # worst hard violation over the last prediction
@@ -75,6 +78,8 @@ class CGMRESController:
         self.lo, self.hi = np.tile(lo, self.N), np.tile(hi, self.N)
         kinds = [bound_kind(i) for i in problem.input_specs]
         self.kind = np.tile(kinds, self.N)
+        self.barrier_chunk = barrier_chunk(problem, options.margin) \
+            if options.barrier_log_products else 1
         self.margin = options.margin
         self.pd = options.formulation == "primal_dual"
         self.precond = options.preconditioner == "diagonal"
@@ -335,20 +340,27 @@ class CGMRESController:
 
     def barrier_cost(self, U, x, P, dtau, gamma, J=None) -> float:
         """J_b = J(U) - dtau gamma sum log(distances to the finite bounds) (inf outside); J:
-        the cost at U if known. A box's two distances enter as one log of their product."""
+        the cost at U if known. A box's two distances enter as one factor, and barrier_chunk
+        consecutive factors as one log of their product (as the C)."""
         if J is None:
             J = float(self._cost(U, x, P, dtau, self.params, self.weights))
-        s = 0.0
+        s, prod, inside = 0.0, 1.0, True
         for i in range(self.n):
             k = int(self.kind[i])
             a, b = U[i] - self.lo[i], self.hi[i] - U[i]
             if k == BOTH:
-                s = s + (math.log(a * b) if (a > 0.0 and b > 0.0) else -math.inf)
+                inside = inside and a > 0.0 and b > 0.0
+                prod = prod * (a * b)
             elif k == LOWER:
-                s = s + (math.log(a) if a > 0.0 else -math.inf)
+                inside = inside and a > 0.0
+                prod = prod * a
             elif k == UPPER:
-                s = s + (math.log(b) if b > 0.0 else -math.inf)
-        return J - dtau * gamma * s
+                inside = inside and b > 0.0
+                prod = prod * b
+            if (i + 1) % self.barrier_chunk == 0 or i == self.n - 1:
+                s = s + (math.log(prod) if prod > 0.0 else -math.inf if prod == 0.0 else math.nan)
+                prod = 1.0
+        return J - dtau * gamma * (s if inside else -math.inf)
 
     def barrier_curvature(self, U, gamma) -> np.ndarray:
         a, b = self.hi - U, U - self.lo
@@ -469,7 +481,7 @@ class CGMRESController:
         Pp = np.array(self._terminal_hessian(X[N * nx:], P[N * nr:], self.params, self.weights,
                                              dtau)).ravel()
         pv = np.zeros(nx)
-        K, k = [None] * N, [None] * N
+        K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
             backward = self._backward_first if i == 0 else self._backward
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
@@ -477,7 +489,30 @@ class CGMRESController:
                            L[i * nx:(i + 1) * nx], Anz[i * na:(i + 1) * na],
                            Bnz[i * nb:(i + 1) * nb], Pp, pv, Sigma[i * nu:(i + 1) * nu],
                            r[i * nu:(i + 1) * nu])
-            Pp, pv, K[i], k[i] = (np.array(o).ravel() for o in out)
+            outs = [np.array(o).ravel() for o in out]
+            Pp, pv, K[i], k[i] = outs[:4]
+            LD[i] = outs[4] if len(outs) > 4 else None  # the factor, for chord steps
+        self._factor = (Anz, Bnz, K, LD)
+        return self._forward_sweep(Anz, Bnz, K, k)
+
+    def riccati_chord(self, dtau, r) -> np.ndarray:
+        """dU of a chord step: the vector part of the backward sweep with the A, B, K and
+        LDL' factors of the last `riccati` and the new right-hand side r."""
+        N, nx, nu = self.N, self.nx, self.nu
+        Anz, Bnz, K, LD = self._factor
+        na, nb = Anz.size // N, Bnz.size // N
+        pv = np.zeros(nx)
+        k = [None] * N
+        for i in reversed(range(N)):
+            pv, k[i] = (np.array(o).ravel() for o in self._backward_vector(
+                Anz[i * na:(i + 1) * na], Bnz[i * nb:(i + 1) * nb], dtau, K[i], LD[i], pv,
+                r[i * nu:(i + 1) * nu]))
+        return self._forward_sweep(Anz, Bnz, K, k)
+
+    def _forward_sweep(self, Anz, Bnz, K, k) -> np.ndarray:
+        """du = K dx + k, dx_next = A dx + B du from dx_0 = 0, stacked."""
+        N, nx, nu = self.N, self.nx, self.nu
+        na, nb = Anz.size // N, Bnz.size // N
         dU = np.zeros(self.n)
         dx = np.zeros(nx)
         for i in range(N):
@@ -514,9 +549,14 @@ class CGMRESController:
         floor of the other steps."""
         self.shift_plan(h, self.dtau_prev, dtau)
         status = OK
-        for _ in range(self.opts.gn_iterations):
-            F0, J, X, L, Anz, Bnz = (np.array(o).ravel() for o in self._residual_lin(
-                self.U, x, P, dtau, self.params, self.weights))
+        for it in range(self.opts.gn_iterations):
+            chord = it > 0 and self.opts.reuse_factorization
+            if chord:  # the first step's linearization stays
+                F0, J = (np.array(o).ravel() for o in self.ocp.residual_cost(
+                    self.U, x, P, dtau, self.params, self.weights))
+            else:
+                F0, J, X, L, Anz, Bnz = (np.array(o).ravel() for o in self._residual_lin(
+                    self.U, x, P, dtau, self.params, self.weights))
             U, mu = self.U, self.mu
             self.residual_norm = self.residual_of(U, mu, F0)  # the last linearization point
             if self.pd:
@@ -527,7 +567,8 @@ class CGMRESController:
             else:
                 Sigma = self.barrier_curvature(U, self.gamma)
                 r = -(F0 + self.barrier_gradient(U, self.gamma))
-            dU = self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, r)
+            dU = self.riccati_chord(dtau, r) if chord else \
+                self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, r)
             if not np.all(np.isfinite(dU)):
                 return status | DIVERGED
             alpha = self.step_length(U, dU, F0, float(J[0]), x, P, dtau)
