@@ -716,15 +716,20 @@ def cmd_bench(args) -> int:
             print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
         from .studies import acados_peer
         progress = Progress("acados")
+        # ours (the default preset) timed right before and after acados' configurations
+        times = [acados_peer.our_update_times_us(gen, settings, root, args.min_updates)]
         report["acados"] = []
         for i, config in enumerate(acados_peer.CONFIGS):
             report["acados"].append(acados_peer.run(gen, settings, config, root,
                                                     args.min_updates))
             progress(i + 1, len(acados_peer.CONFIGS))
-        ours = report["peers"][0]  # the default preset's C, measured earlier in this run
-        report["acados_baseline"] = {"solver": ours["peer"], "N": args.peer_horizon,
-                                     "median_us": ours["median_ms"] * 1e3,
-                                     "p99_us": ours["p99_ms"] * 1e3, "mse": ours["mse"]}
+        times.append(acados_peer.our_update_times_us(gen, settings, root, args.min_updates))
+        us = np.concatenate(times)
+        report["acados_baseline"] = {"solver": report["peers"][0]["peer"],
+                                     "N": args.peer_horizon, "updates": int(us.size),
+                                     "median_us": float(np.median(us)),
+                                     "p99_us": float(np.percentile(us, 99)),
+                                     "mse": report["peers"][0]["mse"]}
     command = _command_line("bench", args)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

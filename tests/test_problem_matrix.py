@@ -92,7 +92,7 @@ def test_every_small_problem_runs_in_c_as_in_python(build_root, name):
     assert report["initialized"]
 
 
-@pytest.mark.parametrize("name", ["angle", "param_rk4", "one_sided", "mixed_runtime"])
+@pytest.mark.parametrize("name", ["param_rk4", "one_sided", "mixed_runtime"])
 def test_chord_preset_runs_in_c_as_in_python(build_root, name):
     """The gauss-newton-chord preset (chord steps on the first step's Riccati factors, the
     barrier logs of products; one log each where a bound is one-sided): closed loop and

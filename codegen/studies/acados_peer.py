@@ -24,6 +24,7 @@ import casadi as ca
 import jinja2
 import numpy as np
 
+from .. import __version__
 from ..build import Generated
 from ..check.closed_loop import RunSettings, Trajectory
 from ..check.metrics import tracking_mse
@@ -71,15 +72,18 @@ def acados_env(root: Path) -> dict:
     python = env_dir / "bin" / "python"
     probe = [str(python), "-c", "import acados.acados_template, os, acados; "
              "print(os.path.dirname(acados.__file__))"]
-    found = subprocess.run(probe, capture_output=True, text=True) if python.exists() else None
-    if found is None or found.returncode != 0:
-        shutil.rmtree(env_dir, ignore_errors=True)
-        for cmd in ([sys.executable, "-m", "venv", str(env_dir)],
-                    [str(python), "-m", "pip", "install", "-q", ACADOS_PACKAGE]):
-            r = subprocess.run(cmd, capture_output=True, text=True)
-            if r.returncode != 0:
-                raise BuildError(f"acados peer: `{' '.join(cmd)}` failed:\n{r.stderr[-2000:]}")
-        found = subprocess.run(probe, capture_output=True, text=True, check=True)
+    with exclusive(env_dir):  # parallel test workers wait for one installation
+        found = subprocess.run(probe, capture_output=True, text=True) \
+            if python.exists() else None
+        if found is None or found.returncode != 0:
+            shutil.rmtree(env_dir, ignore_errors=True)
+            for cmd in ([sys.executable, "-m", "venv", str(env_dir)],
+                        [str(python), "-m", "pip", "install", "-q", ACADOS_PACKAGE]):
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode != 0:
+                    raise BuildError(f"acados peer: `{' '.join(cmd)}` failed:\n"
+                                     f"{r.stderr[-2000:]}")
+            found = subprocess.run(probe, capture_output=True, text=True, check=True)
     pkg = Path(found.stdout.strip())
     install = pkg / "install"
     env = dict(os.environ, ACADOS_SOURCE_DIR=str(install),
@@ -215,7 +219,7 @@ def build(generated: Generated, config: AcadosConfig, root: Path) -> tuple[Path,
             .get_template("acados_driver.c.j2").render(
                 name=spec["name"], plant=plant, plant_sizes=sizes, nx=pr.nx, nu=pr.nu,
                 np=export.np, N=pr.N, nparam=pr.nparam, ndist=pr.ndist,
-                ls=config.cost == "linear_ls", version=_version())
+                ls=config.cost == "linear_ls", version=__version__)
         (folder / "driver.c").write_text(text)
         inc, lib = env["install"] / "include", env["install"] / "lib"
         cmd = [os.environ.get("CC", "cc"), "-O2", "-std=c99", "-o", str(driver),
@@ -223,17 +227,13 @@ def build(generated: Generated, config: AcadosConfig, root: Path) -> tuple[Path,
                f"-I{folder}", f"-I{code}", f"-I{inc}", f"-I{inc / 'acados'}",
                f"-I{inc / 'blasfeo' / 'include'}", f"-I{inc / 'hpipm' / 'include'}",
                f"-L{code}", f"-lacados_ocp_solver_{spec['name']}", f"-L{lib}", "-lacados",
-               "-lhpipm", "-lblasfeo", "-lm", "-Wl,--disable-new-dtags",  # rpath for libacados' deps too
+               # DT_RPATH (not RUNPATH): it reaches the libraries libacados needs too
+               "-lhpipm", "-lblasfeo", "-lm", "-Wl,--disable-new-dtags",
                f"-Wl,-rpath,{code}", f"-Wl,-rpath,{lib}"]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             raise BuildError(f"acados peer: compiling the driver failed:\n{r.stderr[-3000:]}")
     return driver, export
-
-
-def _version() -> str:
-    from .. import __version__
-    return __version__
 
 
 def run(generated: Generated, settings: RunSettings, config: AcadosConfig, root: Path,
@@ -289,7 +289,8 @@ def run(generated: Generated, settings: RunSettings, config: AcadosConfig, root:
     prep, feedback = updates[:, -4] * 1e6, updates[:, -3] * 1e6
     prep_wall, feedback_wall = updates[:, -2] * 1e6, updates[:, -1] * 1e6
     total = prep + feedback
-    lo, hi = np.array([i.lower for i in pr.input_specs]), np.array([i.upper for i in pr.input_specs])
+    lo = np.array([i.lower for i in pr.input_specs])
+    hi = np.array([i.upper for i in pr.input_specs])
     inside = bool(np.all((traj.u >= lo - 1e-9) & (traj.u <= hi + 1e-9)))
     return {"peer": config.label, "config": config.options(),
             "updates": int(updates.shape[0]),
@@ -303,3 +304,16 @@ def run(generated: Generated, settings: RunSettings, config: AcadosConfig, root:
             "preparation_wall_median_us": float(np.median(prep_wall)),
             "failures": int(np.count_nonzero(rows[:, 2 + nx + nu])),
             "inputs_inside_bounds": inside, "mse": tracking_mse(pr, traj)}
+
+
+def our_update_times_us(generated: Generated, settings: RunSettings, root: Path,
+                        min_updates: int = 1000) -> np.ndarray:
+    """Wall times (us) of our generated C's updates on the same closed loop, pinned like the
+    driver: measured next to acados' runs, so that both see the same machine."""
+    from ..check.harness import build_harness
+    from .bench import wall_times_us
+    steps = settings.steps(generated.problem.sample_time)
+    work = Path(root) / "acados" / f"ours-{generated.path.name}"
+    return wall_times_us(build_harness(generated, root), settings, work,
+                         max(1, -(-min_updates // steps)))
+

@@ -301,7 +301,8 @@ def acados_markdown(rows: list[dict], ours: dict) -> list[str]:
     ratio = fast["feedback_median_us"] / ours["median_us"]
     mse = {k: ours["mse"][k] / fast["mse"][k] if fast["mse"][k] > 0 else math.nan
            for k in labels}
-    lines += ["", f"Ours ({ours['solver']}): the whole update {ours['median_us']:.2f} us "
+    lines += ["", f"Ours ({ours['solver']}, timed right before and after the acados runs, "
+              f"{ours['updates']} updates): the whole update {ours['median_us']:.2f} us "
               f"median, {ours['p99_us']:.2f} us p99. acados' fastest feedback phase "
               f"({fast['peer']}): {fast['feedback_median_us']:.1f} us median, so our update "
               f"is **{ratio:.1f}x** faster than its feedback phase alone "

@@ -56,8 +56,9 @@ class CgmresFamily(SolverFamily):
 
     def floor_function(self, problem, options):
         if options.step == "gauss_newton":  # the linearizations (no plain residual per update)
-            return (f"{problem.name}_residual_lin",
-                    1 if options.reuse_factorization else options.gn_iterations)
+            if options.reuse_factorization:
+                return None  # one linearization and chord steps: no single dominant function
+            return f"{problem.name}_residual_lin", options.gn_iterations
         return f"{problem.name}_residual", options.evals_per_update
 
     def tune_candidates(self, problem):

@@ -145,9 +145,9 @@ PRESETS = {
                                   hessian="exact", line_search=1),
 }
 # gauss-newton with its second Newton step a chord step on the first's Riccati factorization
-# and the barrier sum's logs taken of products of distance factors: about 30 % fewer
-# instructions per update (docs/benchmarks.md), checked on the vehicles table
-# (docs/vehicles_chord.md); not the default until the other tables are rerun with it.
+# and the barrier sum's logs taken of products of distance factors: about 28 % fewer
+# instructions per update (docs/benchmarks.md); not the default: it loses 12 of the 110 cases
+# of the vehicles table (docs/vehicles_chord.md) where the default loses 1.
 PRESETS["gauss-newton-chord"] = replace(PRESETS["gauss-newton"], reuse_factorization=True,
                                         barrier_log_products=True)
 DEFAULT_PRESET = "gauss-newton"
@@ -258,4 +258,3 @@ def barrier_chunk(problem, margin: float) -> int:
     if worst == 0.0:
         return problem.N * problem.nu
     return max(1, min(problem.N * problem.nu, int(LOG_PRODUCT_RANGE // worst)))
-
