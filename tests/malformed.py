@@ -177,6 +177,12 @@ def _constrained(expr=lambda o: o.x_sym[1], **kw):
     return run
 
 
+def _stagewise_constrained():
+    ocp = tiny()
+    ocp.constrain(ocp.x_sym[1], upper=1.0, name="speed")
+    prepare(ocp, stagewise=True)
+
+
 def _scales():
     ocp = tiny()
     ocp.input("b", -500.0, 500.0)
@@ -326,6 +332,8 @@ CASES = [
     ("option-reuse-continuation", "a factorization reused by a step that has none",
      lambda: prepare(tiny(), step="continuation", reuse_factorization=True),
      ["reuse_factorization", "gauss_newton"]),
+    ("option-stagewise-constraints", "the stagewise layout with general constraints",
+     lambda: _stagewise_constrained(), ["stagewise", "general constraints"]),
     ("option-recovery", "an unknown recovery", lambda: prepare(tiny(), recovery="reboot"),
      ["recovery = 'reboot'"]),
     ("output-unwritable", "an output folder that cannot be written", _unwritable,

@@ -100,3 +100,27 @@ def test_chord_preset_runs_in_c_as_in_python(build_root, name):
     report = verify(small_problem(name), preset="gauss-newton-chord", root=build_root)
     assert report["passed"], report["failures"]
     assert report["initialized"]
+
+
+@pytest.mark.parametrize("preset", ["gauss-newton", "gauss-newton-chord", "dissertation"])
+@pytest.mark.parametrize("name", list(MATRIX))
+def test_stagewise_builds_compile_warning_free(tmp_path, name, preset):
+    """The stagewise layout (per-stage model functions in C loops) of every small problem."""
+    pr = small_problem(name)
+    gen = generate(pr, tmp_path / "gen", solver="cgmres", preset=preset, stagewise=True)
+    assert "_stage_adjoint" in (gen.path / f"{pr.name}_model.h").read_text()
+    for cc in compilers():
+        _compile(gen.path, cc)
+    _compile(gen.path, compilers()[0], [f"-D{pr.name.upper()}_SINGLE_PRECISION"])
+
+
+@pytest.mark.parametrize("preset", ["gauss-newton", "dissertation"])
+@pytest.mark.parametrize("name", ["angle", "one_sided", "mixed_runtime"])
+def test_stagewise_runs_in_c_as_in_python(build_root, name, preset):
+    """The stagewise C against the Python reference of the whole-horizon functions: the
+    same operations in the same order (0 here; rounding at most), closed loop and replay."""
+    pr = small_problem(name)
+    pr.solver_options["stagewise"] = True
+    report = verify(pr, preset=preset, root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-12 and report["max_rel_state_dev"] <= 1e-12

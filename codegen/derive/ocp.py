@@ -185,6 +185,61 @@ class OcpFunctions:
         return ca.Function(f"{self.problem.name}_cost", [U, x0, P, dtau, th, w], [ca.densify(J)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["J"], {"cse": True})
 
+    # ---- the same passes stage by stage (the stagewise layout: called in a C loop) ----------
+    @cached_property
+    def stage_step(self) -> ca.Function:
+        """(x, u, p, dtau, params, weights) -> (x_next, l): one stage of the prediction and its
+        cost (the terms the whole-horizon functions sum as J = g + sum dtau l_i)."""
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        fwd, _, _, ell, _ = self._stage_functions
+        return ca.Function(f"{pr.name}_stage_step", [x, u, p, dtau, th, w],
+                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w))],
+                           ["x", "u", "p", "dtau", "params", "weights"], ["x_next", "l"],
+                           {"cse": True})
+
+    @cached_property
+    def stage_lin(self) -> ca.Function:
+        """(x, u, p, dtau, params, weights) -> (x_next, l, A_nz, B_nz): stage_step with the
+        stage's Jacobians (the stage of residual_lin's forward pass)."""
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        fwd, _, _, ell, _ = self._stage_functions
+        d, _, A, B = self._linear_stage
+        jac = ca.Function("stage_jacobians", [x, u, p, d, th], [nonzeros(A), nonzeros(B)])
+        a, b = jac(x, u, p, dtau, th)
+        return ca.Function(f"{pr.name}_stage_lin", [x, u, p, dtau, th, w],
+                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w)),
+                            ca.densify(a), ca.densify(b)],
+                           ["x", "u", "p", "dtau", "params", "weights"],
+                           ["x_next", "l", "A", "B"], {"cse": True})
+
+    @cached_property
+    def stage_adjoint(self) -> ca.Function:
+        """(x, u, lam_next, p, dtau, params, weights) -> (lam, F): one stage of the costate
+        recursion and its H_u (the stage of the residual's backward pass)."""
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau, lam = ca.SX.sym("dtau"), ca.SX.sym("lam", pr.nx)
+        adj = self._stage_functions[1]
+        lam_new, F = adj(x, u, lam, p, dtau, th, w)
+        return ca.Function(f"{pr.name}_stage_adjoint", [x, u, lam, p, dtau, th, w],
+                           [ca.densify(lam_new), ca.densify(F)],
+                           ["x", "u", "lam_next", "p", "dtau", "params", "weights"],
+                           ["lam", "F"], {"cse": True})
+
+    @cached_property
+    def terminal(self) -> ca.Function:
+        """(x_N, p_N, params, weights) -> (g, g_x): the terminal cost and the last costate."""
+        pr = self.problem
+        x, p, th, w = pr.x_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        _, _, gx, _, g = self._stage_functions
+        return ca.Function(f"{pr.name}_terminal", [x, p, th, w],
+                           [ca.densify(g(x, p, th, w)), ca.densify(gx(x, p, th, w))],
+                           ["x", "p", "params", "weights"], ["g", "gx"], {"cse": True})
+
     @cached_property
     def violation(self) -> ca.Function | None:
         """(U, x0, P, dtau, params, weights) -> (hard, soft): the largest violation of the hard

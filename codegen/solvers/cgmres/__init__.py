@@ -55,6 +55,8 @@ class CgmresFamily(SolverFamily):
         return f"{options.evals_per_update} residual evaluations per update"
 
     def floor_function(self, problem, options):
+        if options.stagewise:
+            return None  # loops over stage functions: no whole-horizon function to count
         if options.step == "gauss_newton":  # the linearizations (no plain residual per update)
             if options.reuse_factorization:
                 return None  # one linearization and chord steps: no single dominant function
@@ -101,6 +103,20 @@ class CgmresFamily(SolverFamily):
                 calls[f"{p}_riccati_backward_first"] = full
         else:
             calls[f"{p}_residual"] = options.evals_per_update
+        if options.stagewise:  # each pass over the horizon: N stage calls and the terminal
+            passes = {"residual": (0, 1), "cost": (1, 0), "residual_lin": (1, 1),
+                      "residual_cost": (1, 1)}
+            out = {k: v for k, v in calls.items()
+                   if k.removeprefix(f"{p}_") not in passes}
+            for name, count in calls.items():
+                fwd, adj = passes.get(name.removeprefix(f"{p}_"), (0, 0))
+                if fwd or adj:
+                    step = f"{p}_stage_lin" if name == f"{p}_residual_lin" else f"{p}_stage_step"
+                    out[step] = out.get(step, 0) + count * N
+                    out[f"{p}_terminal"] = out.get(f"{p}_terminal", 0) + count
+                    if adj:
+                        out[f"{p}_stage_adjoint"] = out.get(f"{p}_stage_adjoint", 0) + count * N
+            calls = out
         if problem.general_constraints:
             calls[f"{p}_violation"] = 1
         return calls
@@ -117,13 +133,21 @@ class CgmresFamily(SolverFamily):
         return CGMRESController(problem, options, ocp, ref)
 
     def model_functions(self, problem, options, ocp, scenario) -> list:
-        functions = [ocp.residual, ocp.cost]
-        if options.step == "gauss_newton":
+        gn = options.step == "gauss_newton"
+        if options.stagewise:  # the passes over the horizon as C loops over these
+            functions = [ocp.stage_step, ocp.stage_adjoint, ocp.terminal]
+            functions += [ocp.stage_lin] if gn else []
+        else:
+            functions = [ocp.residual, ocp.cost]
+        if gn:
             reuse = options.reuse_factorization
-            functions += [ocp.residual_lin, ocp.terminal_hessian(options.hessian),
+            if not options.stagewise:
+                functions.append(ocp.residual_lin)
+            functions += [ocp.terminal_hessian(options.hessian),
                           ocp.riccati_backward(options.hessian, reuse), ocp.riccati_forward]
             if reuse:
-                functions += [ocp.residual_cost, ocp.riccati_backward_vector]
+                functions += [] if options.stagewise else [ocp.residual_cost]
+                functions.append(ocp.riccati_backward_vector)
             if ocp.riccati_backward_first(options.hessian, reuse) is not None:
                 functions.append(ocp.riccati_backward_first(options.hessian, reuse))
         if ocp.violation is not None:
@@ -149,6 +173,7 @@ class CgmresFamily(SolverFamily):
         spA, spB = ocp.jacobian_sparsity
         return {
             "gauss_newton": options.step == "gauss_newton",
+            "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
             "first_stage": ocp.first_stage_cost is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,

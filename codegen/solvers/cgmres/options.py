@@ -32,6 +32,10 @@ class CGMRESOptions:
                                          "product of as many distance factors as stay normal "
                                          "numbers in float (barrier_chunk), not one log each",
                                          kind="bool")
+    stagewise: bool = setting(False, "the horizon's model functions as per-stage CasADi "
+                              "functions called in a C loop: code size independent of N (else "
+                              "one straight-line function per pass over the horizon: faster)",
+                              kind="bool")
     line_search: int = setting(0, "gauss_newton: step halvings tried on the barrier cost "
                                "(Armijo), all evaluated (constant time); 0: full steps",
                                kind="integer", minimum=0, c="LINE_SEARCH")
@@ -92,6 +96,9 @@ class CGMRESOptions:
         if self.reuse_factorization and self.step != "gauss_newton":
             raise ProblemError("solver option reuse_factorization: only for step = "
                                "gauss_newton (the continuation step has no factorization)")
+        if self.stagewise and problem.general_constraints:
+            raise ProblemError("solver option stagewise: not with general constraints (their "
+                               "terms and violations are whole-horizon functions)")
         for inp in problem.input_specs:
             width = inp.upper - inp.lower
             if math.isfinite(width) and self.fd_step > 1e-3 * width:
