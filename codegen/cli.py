@@ -797,7 +797,8 @@ def cmd_report(args) -> int:
     for sc in scenarios:
         problem.scenario(sc)
     horizons = _ints(args.horizons, "--horizons")
-    choice = BuildChoice(family.name, args.preset, args.controller, args.float)
+    choice = BuildChoice(family.name, args.preset, args.controller, args.float,
+                         settings=args.settings)
     text = function()(problem, scenarios, horizons, _root(args), _command_line("report", args),
                       Progress(f"report {args.kind}"), choice, **options)
     if args.output:

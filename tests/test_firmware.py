@@ -67,11 +67,12 @@ def test_memcheck_clean(falcon, build_root):
     assert "ERROR SUMMARY: 0 errors" in proc.stderr
 
 
-@pytest.mark.parametrize("preset", ["robust", "dissertation"])
-def test_cppcheck_clean(falcon, tmp_path, preset):
+@pytest.mark.parametrize("preset,extra", [("robust", {}), ("dissertation", {}),
+                                          ("gauss-newton-chord", {"stagewise": True})])
+def test_cppcheck_clean(falcon, tmp_path, preset, extra):
     need("cppcheck")
     out = tmp_path / "gen"
-    generate(falcon, out, preset=preset)
+    generate(falcon, out, preset=preset, **extra)
     folders = [out, ROOT / "generated" / "falcon_cgmres", ROOT / "generated" / "unicycle",
                ROOT / "generated" / "falcon_dmpc"]
     for folder in folders:

@@ -25,6 +25,7 @@ class BuildChoice:
     controller: str | None = None
     single_precision: bool = False
     options: dict = field(default_factory=dict)
+    settings: str | None = None  # the --settings file the problem was loaded with, if any
 
     def overrides(self) -> dict:
         out = dict(self.options)
@@ -38,6 +39,8 @@ class BuildChoice:
             parts.append(f"controller {self.controller}")
         if self.single_precision:
             parts.append("float")
+        if self.settings:
+            parts.append(f"settings {self.settings}")
         return ", ".join(parts)
 
 
