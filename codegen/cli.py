@@ -716,7 +716,7 @@ def cmd_bench(args) -> int:
             print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
         from .studies import acados_peer
         progress = Progress("acados")
-        # ours (the default preset) timed right before and after acados' configurations
+        # ours (the first preset measured) timed right before and after acados' configurations
         times = [acados_peer.our_update_times_us(gen, settings, root, args.min_updates)]
         report["acados"] = []
         for i, config in enumerate(acados_peer.CONFIGS):
