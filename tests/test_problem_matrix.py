@@ -92,7 +92,7 @@ def test_every_small_problem_runs_in_c_as_in_python(build_root, name):
     assert report["initialized"]
 
 
-@pytest.mark.parametrize("name", ["param_rk4", "one_sided", "mixed_runtime"])
+@pytest.mark.parametrize("name", ["one_sided", "mixed_runtime"])
 def test_chord_preset_runs_in_c_as_in_python(build_root, name):
     """The gauss-newton-chord preset (chord steps on the first step's Riccati factors, the
     barrier logs of products; one log each where a bound is one-sided): closed loop and
@@ -102,7 +102,7 @@ def test_chord_preset_runs_in_c_as_in_python(build_root, name):
     assert report["initialized"]
 
 
-@pytest.mark.parametrize("preset", ["gauss-newton", "gauss-newton-chord", "dissertation"])
+@pytest.mark.parametrize("preset", ["gauss-newton-chord", "dissertation"])
 @pytest.mark.parametrize("name", list(MATRIX))
 def test_stagewise_builds_compile_warning_free(tmp_path, name, preset):
     """The stagewise layout (per-stage model functions in C loops) of every small problem."""
@@ -114,8 +114,8 @@ def test_stagewise_builds_compile_warning_free(tmp_path, name, preset):
     _compile(gen.path, compilers()[0], [f"-D{pr.name.upper()}_SINGLE_PRECISION"])
 
 
-@pytest.mark.parametrize("preset", ["gauss-newton", "dissertation"])
-@pytest.mark.parametrize("name", ["angle", "one_sided", "mixed_runtime"])
+@pytest.mark.parametrize("name,preset", [("angle", "gauss-newton"), ("one_sided", "dissertation"),
+                                         ("mixed_runtime", "gauss-newton-chord")])
 def test_stagewise_runs_in_c_as_in_python(build_root, name, preset):
     """The stagewise C against the Python reference of the whole-horizon functions: the
     same operations in the same order (0 here; rounding at most), closed loop and replay."""

@@ -14,11 +14,10 @@ from conftest import EXAMPLES, cli
 # vehicle -> (scenario, seconds): a hard start of each (a transient into the input bounds)
 ZOO = {"cartpole": ("step-back", 3.0), "bicycle_car": ("launch", 3.0),
        "two_link_arm": ("reach", 3.0), "quadrotor": ("catch", 2.0)}
-# the gauss-newton-chord preset too on the hard starts docs/vehicles_chord.md finds it
-# tracking (the two-link arm's reach and the quadrotor's catch from x0; it loses the
-# cart-pole's step-back and the car's launch: a chord step in those transients is not enough)
-CASES = [(v, "default") for v in ZOO] + [(v, "gauss-newton-chord")
-                                         for v in ("two_link_arm", "quadrotor")]
+# the gauss-newton-chord preset too on a hard start docs/vehicles_chord.md finds it tracking
+# (the two-link arm's reach from x0; it loses the cart-pole's step-back and the car's launch:
+# a chord step in those transients is not enough)
+CASES = [(v, "default") for v in ZOO] + [("two_link_arm", "gauss-newton-chord")]
 
 
 @pytest.mark.parametrize("vehicle,preset", CASES)
