@@ -67,20 +67,27 @@ def test_memcheck_clean(falcon, build_root):
     assert "ERROR SUMMARY: 0 errors" in proc.stderr
 
 
+def _cppcheck(folder):
+    proc = subprocess.run(["cppcheck", "--enable=warning,portability,performance,style",
+                           "--std=c99", "--error-exitcode=1", "-q", "-I", str(folder),
+                           *map(str, sorted(folder.glob("*.c")))],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
 @pytest.mark.parametrize("preset,extra", [("robust", {}), ("dissertation", {}),
                                           ("gauss-newton-chord", {"stagewise": True})])
 def test_cppcheck_clean(falcon, tmp_path, preset, extra):
     need("cppcheck")
     out = tmp_path / "gen"
     generate(falcon, out, preset=preset, **extra)
-    folders = [out, ROOT / "generated" / "falcon_cgmres", ROOT / "generated" / "unicycle",
-               ROOT / "generated" / "falcon_dmpc"]
-    for folder in folders:
-        proc = subprocess.run(["cppcheck", "--enable=warning,portability,performance,style",
-                               "--std=c99", "--error-exitcode=1", "-q", "-I", str(folder),
-                               *map(str, sorted(folder.glob("*.c")))],
-                              capture_output=True, text=True)
-        assert proc.returncode == 0, proc.stderr
+    _cppcheck(out)
+
+
+def test_cppcheck_clean_committed_folders():
+    need("cppcheck")
+    for name in ("falcon_cgmres", "unicycle", "falcon_dmpc"):
+        _cppcheck(ROOT / "generated" / name)
 
 
 def test_two_solvers_link_into_one_binary(tmp_path):
