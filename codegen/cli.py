@@ -714,22 +714,9 @@ def cmd_bench(args) -> int:
             report["peers"].append(peers.optimization_engine(gen, settings, root / "open"))
         else:
             print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
-        from .studies import acados_peer
-        progress = Progress("acados")
-        # ours (the first preset measured) timed right before and after acados' configurations
-        times = [acados_peer.our_update_times_us(gen, settings, root, args.min_updates)]
-        report["acados"] = []
-        for i, config in enumerate(acados_peer.CONFIGS):
-            report["acados"].append(acados_peer.run(gen, settings, config, root,
-                                                    args.min_updates))
-            progress(i + 1, len(acados_peer.CONFIGS))
-        times.append(acados_peer.our_update_times_us(gen, settings, root, args.min_updates))
-        us = np.concatenate(times)
-        report["acados_baseline"] = {"solver": report["peers"][0]["peer"],
-                                     "N": args.peer_horizon, "updates": int(us.size),
-                                     "median_us": float(np.median(us)),
-                                     "p99_us": float(np.percentile(us, 99)),
-                                     "mse": report["peers"][0]["mse"]}
+        from .studies import acados_peer  # ours: the first preset measured
+        report["acados"], report["acados_baseline"] = acados_peer.compare(
+            gen, settings, root, report["peers"][0], args.min_updates, Progress("acados"))
     command = _command_line("bench", args)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

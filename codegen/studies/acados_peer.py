@@ -128,10 +128,10 @@ class Export:
         ref, th, w = pr.ref_sym, pr.param_sym, pr.weight_sym
         p = ca.vertcat(ref, dtau, th, w)
         self.np = p.numel()
-        _, _, _, ell, g = ocp._stage_functions
-        self.disc = ca.Function("disc", [x, u, p], [x + dtau * ocp.increment(x, u, ref, dtau, th)])
-        self.cost = ca.Function("cost", [x, u, p], [dtau * ell(x, u, ref, th, w)])
-        self.cost_e = ca.Function("cost_e", [x, p], [g(x, ref, th, w)])
+        x_next, ell = ocp.stage_step(x, u, ref, dtau, th, w)
+        self.disc = ca.Function("disc", [x, u, p], [x_next])
+        self.cost = ca.Function("cost", [x, u, p], [dtau * ell])
+        self.cost_e = ca.Function("cost_e", [x, p], [ocp.terminal(x, ref, th, w)[0]])
         # linear least squares: 1/2 |z - zref|^2_W with z = (x, u), where the cost is
         # quadratic in z (its Hessian W does not depend on z)
         z = ca.vertcat(x, u)
@@ -316,4 +316,22 @@ def our_update_times_us(generated: Generated, settings: RunSettings, root: Path,
     work = Path(root) / "acados" / f"ours-{generated.path.name}"
     return wall_times_us(build_harness(generated, root), settings, work,
                          max(1, -(-min_updates // steps)))
+
+
+def compare(generated: Generated, settings: RunSettings, root: Path, ours: dict,
+            min_updates: int = 1000, progress=None) -> tuple[list[dict], dict]:
+    """Every configuration of CONFIGS, and our build timed right before and after them (so
+    that both see the same machine): (acados rows, our baseline). `ours`: the peer row of
+    our build (its label and MSE)."""
+    times = [our_update_times_us(generated, settings, root, min_updates)]
+    rows = []
+    for i, config in enumerate(CONFIGS):
+        rows.append(run(generated, settings, config, root, min_updates))
+        if progress:
+            progress(i + 1, len(CONFIGS))
+    times.append(our_update_times_us(generated, settings, root, min_updates))
+    us = np.concatenate(times)
+    return rows, {"solver": ours["peer"], "N": generated.problem.N, "updates": int(us.size),
+                  "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+                  "mse": ours["mse"]}
 
