@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from ..derive import OcpFunctions
+from ..derive.evaluate import Evaluator
 from ..errors import UsageError
 from ..problem import Problem, Scenario
 from ..problem.validation import reference_start, scenario_reference_exprs
@@ -128,10 +129,13 @@ class ReferenceSignal:
         self.nref = problem.nref
         self.angles = [k for k, r in enumerate(problem.reference_specs) if r.angle]
         self.anchor = None
+        self._mapped = {}  # number of times -> the evaluator of fun mapped over them
 
     def __call__(self, times) -> tuple[np.ndarray, np.ndarray]:
         times = np.atleast_1d(np.asarray(times, dtype=float))
-        p, pd = self.fun.map(times.size)(times.reshape(1, -1))
+        if times.size not in self._mapped:
+            self._mapped[times.size] = Evaluator(self.fun.map(times.size))
+        p, pd = self._mapped[times.size](times.reshape(1, -1))
         P, Pdot = np.array(p).T.ravel(), np.array(pd).T.ravel()
         if self.anchor is None:
             self.anchor = P[:self.nref].copy()
@@ -141,7 +145,7 @@ class ReferenceSignal:
 
 class Plant:
     def __init__(self, ocp: OcpFunctions, settings: RunSettings, dt: float):
-        self.f = ocp.plant
+        self.f = Evaluator(ocp.plant)
         self.params = settings.plant_parameters
         self.dist = settings.disturbance
         self.h = dt / settings.substeps

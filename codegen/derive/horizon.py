@@ -10,6 +10,7 @@ import numpy as np
 
 from ..problem import Problem
 from ..vec import unwrap_stages
+from .evaluate import Evaluator
 
 
 class StageReference:
@@ -23,7 +24,7 @@ class StageReference:
         self.runtime = problem.reference_mode == "runtime" if runtime is None else runtime
         if not self.runtime and reference is None:
             raise ValueError("a compiled reference needs the scenario's reference function")
-        self._map = None if self.runtime else reference.map(self.N + 1)
+        self._map = None if self.runtime else Evaluator(reference.map(self.N + 1))
         self.angles = [k for k, r in enumerate(problem.reference_specs) if r.angle]
         self.anchor = None
         self.given = None

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ...derive import OcpFunctions, StageReference
+from ...derive.evaluate import evaluator
 from ...errors import UsageError
 from ...problem import Problem
 from ...status import (BAD_ARGUMENT, BAD_TIME, CLIPPED, DIVERGED, FALLBACK, NO_REFERENCE,
@@ -53,20 +54,22 @@ class CGMRESController:
         self.ocp = ocp or OcpFunctions(problem)
         self.N, self.nx, self.nu, self.nref = problem.N, problem.nx, problem.nu, problem.nref
         self.n = self.N * self.nu
-        self._F0 = self.ocp.residual
-        self._cost = self.ocp.cost
+        self._F0 = evaluator(self.ocp.residual)
+        self._cost = evaluator(self.ocp.cost)
         if options.step == "gauss_newton":
-            self._residual_lin = self.ocp.residual_lin
-            self._terminal_hessian = self.ocp.terminal_hessian(options.hessian)
-            reuse = options.reuse_factorization
-            self._backward = self.ocp.riccati_backward(options.hessian, reuse)
-            self._backward_first = self.ocp.riccati_backward_first(options.hessian, reuse) \
-                or self._backward
-            self._forward = self.ocp.riccati_forward
-            self._backward_vector = self.ocp.riccati_backward_vector \
+            self._residual_lin = evaluator(self.ocp.residual_lin)
+            self._residual_cost = evaluator(self.ocp.residual_cost) \
                 if options.reuse_factorization else None
-        self._fallback = self.ocp.fallback
-        self._violation = self.ocp.violation
+            self._terminal_hessian = evaluator(self.ocp.terminal_hessian(options.hessian))
+            reuse = options.reuse_factorization
+            self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
+            self._backward_first = evaluator(
+                self.ocp.riccati_backward_first(options.hessian, reuse)) or self._backward
+            self._forward = evaluator(self.ocp.riccati_forward)
+            self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
+                if options.reuse_factorization else None
+        self._fallback = evaluator(self.ocp.fallback)
+        self._violation = evaluator(self.ocp.violation)
         self.constraint_violation = 0.0  # worst hard violation over the last prediction
         self.reinit_pending = False
         self.runtime_reference = problem.reference_mode == "runtime"
@@ -552,7 +555,7 @@ class CGMRESController:
         for it in range(self.opts.gn_iterations):
             chord = it > 0 and self.opts.reuse_factorization
             if chord:  # the first step's linearization stays
-                F0, J = (np.array(o).ravel() for o in self.ocp.residual_cost(
+                F0, J = (np.array(o).ravel() for o in self._residual_cost(
                     self.U, x, P, dtau, self.params, self.weights))
             else:
                 F0, J, X, L, Anz, Bnz = (np.array(o).ravel() for o in self._residual_lin(

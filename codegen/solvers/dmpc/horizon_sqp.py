@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...derive.evaluate import Evaluator
 from ..numerics import box_qp
 
 
@@ -37,14 +38,17 @@ class HorizonSolver:
     def __init__(self, instance, N: int, settings: SqpSettings):
         self.inst, self.N, self.s = instance, N, settings
         self.n, self.m = instance.n, instance.m
-        self._stage = instance.stage.map(N)
+        self._stage = Evaluator(instance.stage.map(N))
+        self._stage_value = Evaluator(instance.stage_value)
+        self._terminal = Evaluator(instance.terminal)
+        self._terminal_value = Evaluator(instance.terminal_value)
         self.log = None  # a list: every solve appends its data and result (for the oracle)
 
     # ---- prediction and cost ---------------------------------------------------------------
     def cost(self, z0, V, Theta, params, weights) -> float:
         """Exact cost of V (N x m) from z0; Theta: (N + 1) x q stage data."""
         Z, J = self._rollout(z0, V, Theta, params, weights)
-        return J + float(self.inst.terminal_value(Z[-1], Theta[-1], params, weights))
+        return J + float(self._terminal_value(Z[-1], Theta[-1], params, weights))
 
     def _rollout(self, z0, V, Theta, params, weights) -> tuple[np.ndarray, float]:
         """The predicted states and the sum of the stage costs."""
@@ -52,7 +56,7 @@ class HorizonSolver:
         Z[0] = z0
         J = 0.0
         for k in range(self.N):
-            nxt, ell = self.inst.stage_value(Z[k], V[k], Theta[k], params, weights)
+            nxt, ell = self._stage_value(Z[k], V[k], Theta[k], params, weights)
             Z[k + 1] = np.array(nxt).ravel()
             J += float(ell)
         return Z, J
@@ -70,7 +74,7 @@ class HorizonSolver:
         lzv = lzv.reshape(n, N, m).transpose(1, 0, 2)
         lvv = lvv.reshape(m, N, m).transpose(1, 0, 2)
         lz, lv = lz.T, lv.T
-        lN, lNz, lNzz = (np.array(o) for o in self.inst.terminal(Z[-1], Theta[-1], params,
+        lN, lNz, lNzz = (np.array(o) for o in self._terminal(Z[-1], Theta[-1], params,
                                                                  weights))
         nv = N * m
         H = np.zeros((nv, nv))

@@ -32,6 +32,7 @@ import numpy as np
 
 from ...derive import StageReference
 from ...derive.decomposition import Decomposition
+from ...derive.evaluate import evaluator
 from ...errors import UsageError
 from ...problem import Problem
 from ...status import (BAD_ARGUMENT, BAD_TIME, CONSTRAINT_RELAXED, CONTRACTION_RELAXED, DIVERGED,
@@ -59,12 +60,12 @@ class DistributedController:
         self.tau_max = dec.force_bound
         self.u_lo = np.array([i.lower for i in problem.input_specs])
         self.u_hi = np.array([i.upper for i in problem.input_specs])
-        self._assumed = dec.assumed_step
-        self._aux = dec.auxiliary
-        self._first_rows = dec.first_rows  # first-stage constraints (dmpc, mdmpc) or None
+        self._assumed = evaluator(dec.assumed_step)
+        self._aux = evaluator(dec.auxiliary)
+        self._first_rows = evaluator(dec.first_rows)  # first-stage constraints or None
         self.first_lo, self.first_hi = (np.array(b, dtype=float) for b in dec.first_bounds)
-        self._tau_d = dec.force_reference.map(self.N + 1) if problem.auxiliary is not None \
-            else None  # all stages in one call
+        self._tau_d = evaluator(dec.force_reference.map(self.N + 1)) \
+            if problem.auxiliary is not None else None  # all stages in one call
         self.params = problem.default_parameters()
         self.weights = problem.default_weights()
         self.initialized = False
