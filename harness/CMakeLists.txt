@@ -25,7 +25,10 @@ target_link_libraries(nmpc_harness PRIVATE ${NMPC_TARGET})
 set_target_properties(nmpc_harness PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON
                       C_STANDARD 99 C_EXTENSIONS OFF)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-    target_compile_options(nmpc_harness PRIVATE -Wall -Wextra)
+    # main.cpp is the test instrument, not the product: unoptimized it compiles in half the
+    # time (the suite builds a hundred harnesses); the solver folder and the plant's C keep
+    # the flags given (-ffp-contract=off and IEEE arithmetic: the same numbers at any -O).
+    target_compile_options(nmpc_harness PRIVATE -Wall -Wextra $<$<COMPILE_LANGUAGE:CXX>:-O0>)
 endif()
 
 # The generated GMRES against Eigen's dense LU (mode gmres_check): its own target, built on

@@ -1,15 +1,21 @@
 """docs/tutorial.md cannot rot: every shell command in it runs, every file in it is written,
-in order, in a copy of the checkout, and the firmware program it builds runs."""
+in order, in a copy of the checkout, and the firmware program it builds runs. Its install
+line is the README's test install, which installed the environment running this test: that
+environment is linked in as the copy's .venv instead of installed a second time."""
 
 import pytest
 import os
 import re
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 from conftest import ROOT
 
 FENCE = re.compile(r"^```(\w+)(?: file=(\S+))?\n(.*?)^```", re.M | re.S)
+README_INSTALL = 'python3 -m venv .venv && .venv/bin/pip install ".[test]"'
+RUNNING_VENV = Path(sys.prefix)
 
 
 def steps():
@@ -28,6 +34,15 @@ def test_tutorial_has_commands_and_files():
     assert kinds.count("run") >= 6 and kinds.count("file") == 2
 
 
+@pytest.mark.fast
+def test_the_tutorials_install_is_the_readmes_test_install():
+    """test_tutorial_runs reuses the environment of the README's test command for the
+    tutorial's install line only when the two are the same command."""
+    assert ("run", README_INSTALL, None) in list(steps())
+    readme = (ROOT / "README.md").read_text()
+    assert f"{README_INSTALL} && .venv/bin/python -m pytest" in readme
+
+
 @pytest.mark.slow
 def test_tutorial_runs(tmp_path, build_root):
     files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
@@ -44,6 +59,11 @@ def test_tutorial_runs(tmp_path, build_root):
         if kind == "file":
             (work / what).parent.mkdir(parents=True, exist_ok=True)
             (work / what).write_text(body)
+            continue
+        if what == README_INSTALL and (RUNNING_VENV / "bin" / "nmpc-codegen").exists():
+            # The README's own install, which is how this test suite was installed: its
+            # environment stands in for a second one (a minute of reinstalling on two cores).
+            (work / ".venv").symlink_to(RUNNING_VENV, target_is_directory=True)
             continue
         proc = subprocess.run(["bash", "-c", what], cwd=work, env=env, capture_output=True,
                               text=True)
