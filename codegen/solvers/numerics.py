@@ -166,9 +166,9 @@ def _row_step(a, sg, zg, dsg, dzg, fraction) -> float:
 
 def _max_step(sl, su, zl, zu, dd, dzl, dzu, fraction) -> float:
     """The largest a <= 1 keeping slacks and multipliers positive, times `fraction`."""
-    a = 1.0
-    for v, dv in ((sl, dd), (su, -dd), (zl, dzl), (zu, dzu)):
-        neg = dv < 0
-        if np.any(neg):
-            a = min(a, fraction * float(np.min(-v[neg] / dv[neg])))
-    return a
+    v = np.concatenate((sl, su, zl, zu))
+    dv = np.concatenate((dd, -dd, dzl, dzu))
+    neg = dv < 0
+    if not np.any(neg):
+        return 1.0
+    return min(1.0, fraction * float(np.min(-v[neg] / dv[neg])))
