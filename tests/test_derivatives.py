@@ -152,3 +152,44 @@ def test_chord_backward_step_reproduces_the_factorizing_step(falcon, hessian):
     p4, k4 = (np.array(o).ravel() for o in ocp.riccati_backward_vector(A, B, 0.1, K, LD, pv, r2))
     np.testing.assert_allclose(p4, p3, rtol=1e-10, atol=1e-10 * np.abs(p3).max())
     np.testing.assert_allclose(k4, k3, rtol=1e-10, atol=1e-10 * np.abs(k3).max())
+
+
+def _casadi_result(fn, args):
+    out = fn(*args)
+    out = out if isinstance(out, tuple) else (out,)
+    return [np.array(ca.densify(o)) for o in out]
+
+
+def test_evaluator_returns_casadis_numbers_to_the_bit(falcon):
+    """The references call CasADi functions through derive.evaluate.Evaluator (preallocated
+    buffers): every function a reference calls gives exactly fn(*args)'s numbers, including
+    a sparse Jacobian, a mapped function given a parameter once, and a scalar cost."""
+    from codegen.derive.evaluate import Evaluator
+    ocp = OcpFunctions(falcon)
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    sparse = ca.Function("sparse", [x, u], [ca.jacobian(ca.vertcat(x[0] * u, 0, x[1]), x)])
+    functions = [ocp.residual, ocp.cost, ocp.residual_lin, ocp.plant,
+                 ocp.terminal_hessian("gauss_newton"), ocp.riccati_backward("gauss_newton"),
+                 ocp.riccati_forward, ocp.reference(falcon.scenario("circle"), "ref").map(4), sparse]
+    rng = np.random.default_rng(3)
+    for fn in functions:
+        args = [rng.normal(size=fn.size_in(i)) for i in range(fn.n_in())]
+        if fn.name() == "map4_ref":
+            args = [np.array([[0.0, 0.5, 1.0, 7.5]])]
+        ours = Evaluator(fn)(*args)
+        ours = ours if isinstance(ours, tuple) else (ours,)
+        for mine, theirs in zip(ours, _casadi_result(fn, args)):
+            np.testing.assert_array_equal(np.atleast_2d(mine).reshape(theirs.shape), theirs,
+                                          err_msg=fn.name())
+    assert Evaluator(ocp.cost)(*[np.zeros(ocp.cost.size_in(i)) for i in
+                                 range(ocp.cost.n_in())]).shape == ()  # float() takes it
+    mapped = ocp.plant.map(3)
+    once = [np.ones(ocp.plant.size_in(i)) for i in range(ocp.plant.n_in())]
+    np.testing.assert_array_equal(Evaluator(mapped)(*once), _casadi_result(mapped, once)[0])
+    scalar = [np.ones(6), 0.5, np.ones(9), np.zeros(3)]  # a scalar fills u, as in CasADi
+    np.testing.assert_array_equal(Evaluator(ocp.plant)(*scalar).ravel(),
+                                  _casadi_result(ocp.plant, scalar)[0].ravel())
+    with pytest.raises(ValueError, match="argument u of shape"):
+        Evaluator(ocp.plant)(np.zeros(6), np.zeros(5), np.zeros(9), np.zeros(3))
+    with pytest.raises(TypeError, match="4 arguments expected"):
+        Evaluator(ocp.plant)(np.zeros(6))
