@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..derive import OcpFunctions, StageReference
+from ..derive.evaluate import Evaluator
 from ..errors import UsageError
 from ..problem import Problem
 
@@ -104,13 +105,13 @@ class OracleNLP:
             nlp = {"x": ca.vertcat(U, X), "p": params, "f": J, "g": ca.vertcat(*g)}
             self._lbx = np.concatenate([lo, np.full(nx * N, -np.inf)])
             self._ubx = np.concatenate([hi, np.full(nx * N, np.inf)])
-            self._predict = ocp.predicted_states
+            self._predict = Evaluator(ocp.predicted_states)
         self.formulation = formulation
         self.solver = ca.nlpsol(f"{problem.name}_{plugin}_{formulation}", plugin, nlp,
                                 IPOPT_OPTIONS if options is None else options)
         total = ocp.cost(U, x0, P, dtau, th, w) + dtau * barrier
-        self._cost = ca.Function("J", [U, params], [total])
-        self._grad = ca.Function("dJ", [U, params], [ca.gradient(total, U) / dtau])
+        self._cost = Evaluator(ca.Function("J", [U, params], [total]))
+        self._grad = Evaluator(ca.Function("dJ", [U, params], [ca.gradient(total, U) / dtau]))
 
     def cost(self, U, x0, P, dtau, params, weights) -> float:
         """The oracle's objective at U (with the barrier in barrier mode; inf outside)."""
