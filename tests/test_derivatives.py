@@ -166,16 +166,16 @@ def test_evaluator_returns_casadis_numbers_to_the_bit(falcon):
     a sparse Jacobian, a mapped function given a parameter once, and a scalar cost."""
     from codegen.derive.evaluate import Evaluator
     ocp = OcpFunctions(falcon)
-    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
-    sparse = ca.Function("sparse", [x, u], [ca.jacobian(ca.vertcat(x[0] * u, 0, x[1]), x)])
+    x, u, D = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("D", ca.Sparsity.diag(2))
+    sparse = ca.Function("sparse", [x, u, D],  # a sparse result and a sparse argument
+                         [ca.jacobian(ca.vertcat(x[0] * u, 0, x[1]), x), ca.mtimes(D, x)])
     functions = [ocp.residual, ocp.cost, ocp.residual_lin, ocp.plant,
                  ocp.terminal_hessian("gauss_newton"), ocp.riccati_backward("gauss_newton"),
-                 ocp.riccati_forward, ocp.reference(falcon.scenario("circle"), "ref").map(4), sparse]
+                 ocp.riccati_forward, ocp.reference(falcon.scenario("circle"), "r").map(4),
+                 sparse]
     rng = np.random.default_rng(3)
     for fn in functions:
         args = [rng.normal(size=fn.size_in(i)) for i in range(fn.n_in())]
-        if fn.name() == "map4_ref":
-            args = [np.array([[0.0, 0.5, 1.0, 7.5]])]
         ours = Evaluator(fn)(*args)
         ours = ours if isinstance(ours, tuple) else (ours,)
         for mine, theirs in zip(ours, _casadi_result(fn, args)):

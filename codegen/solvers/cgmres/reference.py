@@ -57,17 +57,16 @@ class CGMRESController:
         self._F0 = evaluator(self.ocp.residual)
         self._cost = evaluator(self.ocp.cost)
         if options.step == "gauss_newton":
-            self._residual_lin = evaluator(self.ocp.residual_lin)
-            self._residual_cost = evaluator(self.ocp.residual_cost) \
-                if options.reuse_factorization else None
-            self._terminal_hessian = evaluator(self.ocp.terminal_hessian(options.hessian))
             reuse = options.reuse_factorization
+            self._residual_lin = evaluator(self.ocp.residual_lin)
+            self._residual_cost = evaluator(self.ocp.residual_cost) if reuse else None
+            self._terminal_hessian = evaluator(self.ocp.terminal_hessian(options.hessian))
             self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
             self._backward_first = evaluator(
                 self.ocp.riccati_backward_first(options.hessian, reuse)) or self._backward
             self._forward = evaluator(self.ocp.riccati_forward)
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
-                if options.reuse_factorization else None
+                if reuse else None
         self._fallback = evaluator(self.ocp.fallback)
         self._violation = evaluator(self.ocp.violation)
         self.constraint_violation = 0.0  # worst hard violation over the last prediction

@@ -74,8 +74,7 @@ class HorizonSolver:
         lzv = lzv.reshape(n, N, m).transpose(1, 0, 2)
         lvv = lvv.reshape(m, N, m).transpose(1, 0, 2)
         lz, lv = lz.T, lv.T
-        lN, lNz, lNzz = (np.array(o) for o in self._terminal(Z[-1], Theta[-1], params,
-                                                                 weights))
+        lN, lNz, lNzz = (np.array(o) for o in self._terminal(Z[-1], Theta[-1], params, weights))
         nv = N * m
         H = np.zeros((nv, nv))
         g = np.zeros(nv)
