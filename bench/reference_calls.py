@@ -4,7 +4,7 @@
 and a check that both give the same trajectory to the bit. The test suite and every study
 run these references (simulate, verify's replay, tune, the reports).
 
-    python bench/reference_calls.py    # about two minutes
+    python bench/reference_calls.py    # about one minute
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ one seeded perturbed start (codegen.studies.vehicles.perturbed_starts, seed 2026
 controllers without --oracle: their oracle is per horizon problem, in `report dmpc` and
 `report lmpc`). Prints a markdown table: MSE ratio to the oracle per judged output.
 
-    python bench/untuned_starts.py [--seed 20261221]    # about 10 minutes on two cores
+    python bench/untuned_starts.py [--seed 20261221]    # about 3 minutes on two cores
 """
 
 from __future__ import annotations
