@@ -2,7 +2,7 @@
 operations as the generated C) under the readings of the algorithm that the text leaves open,
 on the robust scenario (plant x1.3, w = [20, 20, 0] N) and the nominal one, MSE over 20 s.
 
-    python bench/mdmpc_table_6_5.py            # prints a markdown table (about 3 minutes)
+    python bench/mdmpc_table_6_5.py            # prints a markdown table (about 2 minutes)
 
 Each row changes one thing against the product's mDMPC:
 - iteration budget: more SQP / QP iterations per subproblem, more at init;
