@@ -57,11 +57,6 @@ class Evaluator:
         dense[nonzeros] = res
         return dense.reshape(shape, order="F")
 
-    def __getattr__(self, attr):  # n_in, size_out, ... of the wrapped function
-        if attr == "fn":
-            raise AttributeError(attr)
-        return getattr(self.fn, attr)
-
 
 def _dense(value, rows: int, cols: int, fn: str, name: str) -> np.ndarray:
     """value as the column-major numbers of a rows x cols argument, with CasADi's rules: a
