@@ -67,6 +67,13 @@ SOURCE_REWRITES = (
             r"=arg[\1][\2];", lambda text, n: 1 if "arg[0]? arg[0][" in text else 0),
     Rewrite("result NULL checks", r"if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=",
             r"res[\1][\2]=", lambda text, n: 1 if "if (res[0]!=0) res[0][" in text else 0),
+    # fmax and fmin inline with C99's semantics (the other argument where one is NaN; the
+    # inner choice is one maxsd/minsd, no branch on finite data): at -O2 gcc calls libm for
+    # them, a call per pivot floor and Gershgorin shift of a Riccati stage.
+    Rewrite("inline fmax", "  return fmax(x, y);\n", "  return isnan(y) ? x : (x > y ? x : y);\n",
+            lambda text, n: 1 if "casadi_fmax(casadi_real x" in text else 0, exact=True),
+    Rewrite("inline fmin", "  return fmin(x, y);\n", "  return isnan(y) ? x : (x < y ? x : y);\n",
+            lambda text, n: 1 if "casadi_fmin(casadi_real x" in text else 0, exact=True),
     # Branch-free sign: the same values (sign(-0) is +0, which only meets products and sums),
     # and an instruction count that does not depend on the data (constant-time updates).
     Rewrite("branch-free sign", "{ return x<0 ? -1 : x>0 ? 1 : x;}",
@@ -109,10 +116,10 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
         header = Path(tmp, f"{basename}.h").read_text()
     n = len(functions)
     source, header = strip_metadata(source, header, [fn.name() for fn in functions], prefix)
-    for rule in SOURCE_REWRITES[:3]:
+    for rule in SOURCE_REWRITES[:5]:
         source = rule.apply(source, n)
     source = precision_generic(source, prefix.upper())
-    for rule in SOURCE_REWRITES[3:]:
+    for rule in SOURCE_REWRITES[5:]:
         source = rule.apply(source, n)
     for rule in HEADER_REWRITES:
         header = rule.apply(header, n)
