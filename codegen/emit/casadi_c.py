@@ -69,11 +69,13 @@ SOURCE_REWRITES = (
             r"res[\1][\2]=", lambda text, n: 1 if "if (res[0]!=0) res[0][" in text else 0),
     # fmax and fmin inline with C99's semantics (the other argument where one is NaN; the
     # inner choice is one maxsd/minsd, no branch on finite data): at -O2 gcc calls libm for
-    # them, a call per pivot floor and Gershgorin shift of a Riccati stage.
-    Rewrite("inline fmax", "  return fmax(x, y);\n", "  return isnan(y) ? x : (x > y ? x : y);\n",
-            lambda text, n: 1 if "casadi_fmax(casadi_real x" in text else 0, exact=True),
-    Rewrite("inline fmin", "  return fmin(x, y);\n", "  return isnan(y) ? x : (x < y ? x : y);\n",
-            lambda text, n: 1 if "casadi_fmin(casadi_real x" in text else 0, exact=True),
+    # them, a call per pivot floor and Gershgorin shift of a Riccati stage. Built for size
+    # (-Os), the call stays: it is the smaller code.
+    *(Rewrite(f"inline {f}", f"  return {f}(x, y);\n",
+              f"#if defined(__OPTIMIZE_SIZE__)\n  return {f}(x, y);\n#else\n"
+              f"  return isnan(y) ? x : (x {op} y ? x : y);\n#endif\n",
+              lambda text, n, f=f: 1 if f"casadi_{f}(casadi_real x" in text else 0, exact=True)
+      for f, op in (("fmax", ">"), ("fmin", "<"))),
     # Branch-free sign: the same values (sign(-0) is +0, which only meets products and sums),
     # and an instruction count that does not depend on the data (constant-time updates).
     Rewrite("branch-free sign", "{ return x<0 ? -1 : x>0 ? 1 : x;}",

@@ -50,7 +50,11 @@ casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
 #else
+#if defined(__OPTIMIZE_SIZE__)
+  return UNICYCLE_M(fmax)(x, y);
+#else
   return isnan(y) ? x : (x > y ? x : y);
+#endif
 #endif
 }
 
