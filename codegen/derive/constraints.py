@@ -55,16 +55,41 @@ def relaxed_log(z: ca.SX, delta: float = RELAX) -> ca.SX:
     return ca.if_else(z > delta, -ca.log(ca.fmax(z, delta)), quad)
 
 
+def _side_penalty(c: Constraint, sign: int, bound: float, g: ca.SX) -> ca.SX:
+    """The term of one side of c as a function of its entry's value g (see `term`)."""
+    if sign == 0:
+        return c.soft * (g - bound) ** 2
+    if c.soft is not None:
+        return c.soft * ca.fmax(0, sign * (g - bound)) ** 2
+    return c.barrier * relaxed_log(sign * (bound - g) / c.scale)
+
+
 def term(c: Constraint, g: ca.SX) -> ca.SX:
     """The cost term of constraint c with its expression evaluated to g."""
     out = ca.SX(0)
     for k, sign, bound in sides(c):
-        if sign == 0:
-            out += c.soft * (g[k] - bound) ** 2
-        elif c.soft is not None:
-            out += c.soft * ca.fmax(0, sign * (g[k] - bound)) ** 2
-        else:
-            out += c.barrier * relaxed_log(sign * (bound - g[k]) / c.scale)
+        out += _side_penalty(c, sign, bound, g[k])
+    return out
+
+
+def stage_curvature(problem: Problem, stage: str, v: ca.SX, hard: bool = True) -> ca.SX:
+    """The Gauss-Newton curvature of the constraint terms on `stage` in the variables v:
+    sum over sides of phi''(g_k) grad g_k grad g_k', phi the side's penalty (convex in g_k:
+    the relaxed barrier, the quadratic penalties), the curvature of g itself left out.
+    Positive semidefinite whatever g, and exact for a constraint linear in v; for a curved
+    one (a keep-out circle) it keeps the barrier's curvature across the boundary and none
+    along it, where a diagonal shift of the whole term's Hessian would stiffen every
+    direction."""
+    n = v.numel()
+    out = ca.SX(n, n)
+    gamma = ca.SX.sym("gamma")
+    for c in of_stage(problem, stage):
+        if not (hard or c.soft is not None):
+            continue
+        for k, sign, bound in sides(c):
+            second = ca.hessian(_side_penalty(c, sign, bound, gamma), gamma)[0]
+            grad = ca.jacobian(c.expr[k], v)
+            out += ca.substitute(second, gamma, c.expr[k]) * ca.mtimes(grad.T, grad)
     return out
 
 

@@ -405,8 +405,9 @@ class OcpFunctions:
         Hessian of the stage Hamiltonian H = l + lambda' Phi (lambda the costate of the next
         stage), made positive semidefinite by the Gershgorin shift (each diagonal entry raised
         to the sum of the magnitudes off the diagonal of its row), so that P stays positive
-        semidefinite whatever the curvature of the model. Ruu is factored by an LDL' with
-        pivots floored at 1e-10 of its largest diagonal entry. P packed (upper triangle, row
+        semidefinite whatever the curvature of the model; in both, the general constraints'
+        terms enter by their Gauss-Newton curvature (constraints.stage_curvature). Ruu is
+        factored by an LDL' with pivots floored at 1e-10 of its largest diagonal entry. P packed (upper triangle, row
         by row); A, B by their nonzeros. With `factors`, also the factor LD of Ruu (packed
         by pack_factor), for the chord steps of riccati_backward_vector."""
         return self._riccati_functions(hessian, factors)[1]
@@ -439,22 +440,25 @@ class OcpFunctions:
         Pm = unpack_upper(Pp, nx)
         z = ca.vertcat(x, u)
 
-        def convexified(cost, terms, v, model=0):
-            """exact: the Gershgorin-shifted Hessian of the Lagrangian; gauss_newton: the
-            cost's own Hessian plus the constraint terms' (shifted: a barrier of a
-            nonlinear constraint is not convex)."""
-            if hessian == "exact":
-                return gershgorin_psd(ca.hessian(cost + terms + model, v)[0])
-            out = ca.hessian(cost, v)[0]
-            return out if terms.is_zero() else out + gershgorin_psd(ca.hessian(terms, v)[0])
+        def convexified(cost, terms, v, model=0, stages=()):
+            """exact: the Gershgorin-shifted Hessian of the Lagrangian of the cost and the
+            model; gauss_newton: the cost's own Hessian. Plus the constraint terms'
+            Gauss-Newton curvature (constraints.stage_curvature: positive semidefinite, and
+            along a curved constraint's boundary no stiffer than the cost makes it)."""
+            out = gershgorin_psd(ca.hessian(cost + model, v)[0]) if hessian == "exact" \
+                else ca.hessian(cost, v)[0]
+            if terms.is_zero():
+                return out
+            return out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
+                              for st in stages), ca.SX(v.numel(), v.numel()))
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
         path = constraints.stage_term(pr, "path", self.hard_terms)
         first = constraints.stage_term(pr, "first", self.hard_terms)
         end = constraints.stage_term(pr, "terminal", self.hard_terms)
 
-        def backward(terms, name):
-            hess = convexified(pr.stage_cost, terms, z, model)
+        def backward(terms, name, stages):
+            hess = convexified(pr.stage_cost, terms, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
             BP = ca.mtimes(B.T, Pm)
             Ruu = R + ca.diag(Sigma) + ca.mtimes(BP, B)
@@ -477,13 +481,13 @@ class OcpFunctions:
                                 "P_next", "p_next", "Sigma", "r"], names, {"cse": True})
 
         name = pr.name
-        G = convexified(pr.terminal_cost, end, x)
+        G = convexified(pr.terminal_cost, end, x, 0, ("terminal",))
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
         first_fn = None if self.first_stage_cost is None else \
-            backward(path + first, f"{name}_riccati_backward_first")
-        return terminal, backward(path, f"{name}_riccati_backward"), first_fn
+            backward(path + first, f"{name}_riccati_backward_first", ("path", "first"))
+        return terminal, backward(path, f"{name}_riccati_backward", ("path",)), first_fn
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:

@@ -76,7 +76,10 @@ def callgrind_profile(harness: Harness, settings: RunSettings, work: Path) -> Pr
         listing = subprocess.run([annotate, "--inclusive=yes", "--threshold=100", str(out)],
                                  capture_output=True, text=True).stdout
         for line in listing.splitlines():
-            hit = re.match(r"^\s*([\d,]+)\s+\([^)]*\)\s+(?:\S*:)?([A-Za-z_][\w.]*)\s", line)
+            # a C symbol followed by its object ([...]) or the end: C++ harness frames
+            # ("void (anonymous namespace)::run_loop<...>") are not the update's functions
+            hit = re.match(r"^\s*([\d,]+)\s+\([^)]*\)\s+(?:\S*:)?([A-Za-z_][\w.]*)(?:\s+\[|\s*$)",
+                           line)
             if hit:
                 name = hit.group(2).split(".")[0]
                 cost = int(hit.group(1).replace(",", "")) / updates
