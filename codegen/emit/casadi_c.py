@@ -86,6 +86,9 @@ SOURCE_REWRITES = (
             "argument and result must be non-NULL;\n *   CasADi's metadata functions are removed "
             "(only the evaluation functions are kept).\n", lambda text, n: 1, exact=True),
 )
+# The rules before "branch-free sign" match CasADi's own spelling of the math calls, so they
+# run before precision_generic rewrites those.
+BEFORE_PRECISION = next(i for i, r in enumerate(SOURCE_REWRITES) if r.name == "branch-free sign")
 HEADER_REWRITES = (
     # The header must not define the unprefixed casadi_real / casadi_int macros: with two
     # generated headers in one translation unit, the first definition would silently win.
@@ -118,10 +121,10 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
         header = Path(tmp, f"{basename}.h").read_text()
     n = len(functions)
     source, header = strip_metadata(source, header, [fn.name() for fn in functions], prefix)
-    for rule in SOURCE_REWRITES[:5]:
+    for rule in SOURCE_REWRITES[:BEFORE_PRECISION]:
         source = rule.apply(source, n)
     source = precision_generic(source, prefix.upper())
-    for rule in SOURCE_REWRITES[5:]:
+    for rule in SOURCE_REWRITES[BEFORE_PRECISION:]:
         source = rule.apply(source, n)
     for rule in HEADER_REWRITES:
         header = rule.apply(header, n)
