@@ -18,7 +18,7 @@ from codegen.check.closed_loop import RunSettings, simulate
 from codegen.check.oracle import OracleNLP, sample_violations
 from codegen.check.verify import generated_for, verify
 from codegen.derive import OcpFunctions
-from codegen.derive.constraints import RELAX, relaxed_log
+from codegen.derive.constraints import RELAX, relaxed_log, stage_curvature, stage_term, term
 from codegen.errors import ProblemError
 from codegen.solvers import get as solver_family
 from codegen.status import DIVERGED, RECOVERED, SOFT_ACTIVE
@@ -65,6 +65,59 @@ def test_relaxed_barrier_is_twice_differentiable_at_its_switch():
     assert np.allclose(below, above, rtol=1e-6)
     assert above[1] == pytest.approx(-1 / RELAX, rel=1e-6)
     assert all(math.isfinite(float(v)) for v in f(-10.0))  # finite outside the set too
+
+
+@pytest.mark.fast
+def test_constraint_curvature_is_the_penaltys_along_the_constraint_gradient():
+    """The Riccati step takes a constraint term phi(g) by phi''(g) grad g grad g': the term's
+    own Hessian where g is linear, positive semidefinite where the term's Hessian is not
+    (a keep-out circle: phi' < 0 times the circle's curvature)."""
+    ocp = Problem("curv", sample_time=0.1, horizon=4)
+    X, Y = ocp.states(["X", "Y"])
+    vx, vy = ocp.inputs(["vx", "vy"], -1.0, 1.0)
+    ocp.set_dynamics([vx, vy])
+    ocp.set_stage_cost(X ** 2 + Y ** 2 + vx ** 2 + vy ** 2)
+    ocp.constrain(X + 2 * vx, upper=0.5, name="line", scale=0.1)
+    ocp.constrain((X - 1) ** 2 + Y ** 2, lower=0.04, name="circle", scale=0.05, barrier=0.1)
+    v = ca.vertcat(X, Y, vx, vy)
+    curvature = ca.Function("c", [v], [stage_curvature(ocp, "path", v)])
+    hessian = ca.Function("h", [v], [ca.hessian(stage_term(ocp, "path"), v)[0]])
+    line = next(c for c in ocp.general_constraints if c.name == "line")
+    line_only = ca.Function("l", [v], [ca.hessian(term(line, line.expr), v)[0]])
+    rng = np.random.default_rng(3)
+    indefinite = 0
+    for _ in range(20):
+        point = np.array([0.7, 0.0, 0.0, 0.0]) + rng.uniform(-0.3, 0.3, 4)
+        C, H = np.array(curvature(point)), np.array(hessian(point))
+        assert np.min(np.linalg.eigvalsh(C)) >= -1e-9 * np.max(np.abs(C))
+        indefinite += np.min(np.linalg.eigvalsh(H)) < 0
+        # the circle's part: phi'' grad g grad g', phi = 0.1 beta((g - 0.04) / 0.05)
+        g = (point[0] - 1) ** 2 + point[1] ** 2
+        z = (g - 0.04) / 0.05
+        beta2 = 1 / z ** 2 if z > RELAX else 1 / RELAX ** 2
+        grad = np.array([2 * (point[0] - 1), 2 * point[1], 0, 0])
+        circle = 0.1 * beta2 / 0.05 ** 2 * np.outer(grad, grad)
+        line = np.array(line_only(point))  # linear g: the term's own Hessian
+        assert np.allclose(C, circle + line, rtol=1e-9, atol=1e-9 * np.max(np.abs(C)))
+    assert indefinite > 0  # where the Gershgorin shift of the whole term was needed
+
+
+def test_hard_obstacle_is_tracked_like_the_exact_nmpc(build_root):
+    """The keep-out circle on the unicycle's path, hard, through the obstacle's encounter
+    (the first 12 s of eight): within 1.25x of the exact NMPC of the same OCP on every
+    output, inside the barrier's relaxation as the exact NMPC is, no divergence. With the
+    Gershgorin shift of the term's Hessian it was 1.7x (the vehicle slid around late)."""
+    from conftest import EXAMPLES
+    from codegen.problem import load_problem
+    report = verify(load_problem(EXAMPLES / "unicycle_obstacle.py"), "eight", duration=12.0,
+                    root=build_root, oracle="barrier")
+    assert report["passed"], report["failures"]
+    for k, mse in report["mse"].items():
+        assert mse <= 1.25 * report["oracle_mse"][k], (k, mse, report["oracle_mse"][k])
+    assert report["max_constraint_violation"] <= \
+        max(1.25 * report["oracle_max_constraint_violation"], 1e-4)
+    c = report["_runs"]["C"]
+    assert not np.any(c.status & (DIVERGED | RECOVERED))
 
 
 def test_terms_enter_the_costs_of_their_stages():
