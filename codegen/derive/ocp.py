@@ -408,8 +408,9 @@ class OcpFunctions:
         semidefinite whatever the curvature of the model; in both, the general constraints'
         terms enter by their Gauss-Newton curvature (constraints.stage_curvature). Ruu is
         factored by an LDL' with pivots floored at 1e-10 of its largest diagonal entry. P
-        packed (upper triangle, row by row); A, B by their nonzeros. With `factors`, also the factor LD of Ruu (packed
-        by pack_factor), for the chord steps of riccati_backward_vector."""
+        packed (upper triangle, row by row); A, B by their nonzeros. With `factors`, also
+        the factor LD of Ruu (packed by pack_factor), for the chord steps of
+        riccati_backward_vector."""
         return self._riccati_functions(hessian, factors)[1]
 
     def riccati_backward_first(self, hessian: str = "gauss_newton",
