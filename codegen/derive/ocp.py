@@ -441,25 +441,23 @@ class OcpFunctions:
         Pm = unpack_upper(Pp, nx)
         z = ca.vertcat(x, u)
 
-        def convexified(cost, terms, v, model=0, stages=()):
+        def convexified(cost, v, model=0, stages=()):
             """exact: the Gershgorin-shifted Hessian of the Lagrangian of the cost and the
-            model; gauss_newton: the cost's own Hessian. Plus the constraint terms'
-            Gauss-Newton curvature (constraints.stage_curvature: positive semidefinite, and
-            along a curved constraint's boundary no stiffer than the cost makes it)."""
+            model; gauss_newton: the cost's own Hessian. Plus the Gauss-Newton curvature of
+            the constraint terms on `stages` (constraints.stage_curvature: positive
+            semidefinite, and along a curved constraint's boundary no stiffer than the cost
+            makes it)."""
             out = gershgorin_psd(ca.hessian(cost + model, v)[0]) if hessian == "exact" \
                 else ca.hessian(cost, v)[0]
-            if terms.is_zero():
+            if not any(constraints.of_stage(pr, st) for st in stages):
                 return out
             return out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
                               for st in stages), ca.SX(v.numel(), v.numel()))
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
-        path = constraints.stage_term(pr, "path", self.hard_terms)
-        first = constraints.stage_term(pr, "first", self.hard_terms)
-        end = constraints.stage_term(pr, "terminal", self.hard_terms)
 
-        def backward(terms, name, stages):
-            hess = convexified(pr.stage_cost, terms, z, model, stages)
+        def backward(name, stages):
+            hess = convexified(pr.stage_cost, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
             BP = ca.mtimes(B.T, Pm)
             Ruu = R + ca.diag(Sigma) + ca.mtimes(BP, B)
@@ -482,13 +480,13 @@ class OcpFunctions:
                                 "P_next", "p_next", "Sigma", "r"], names, {"cse": True})
 
         name = pr.name
-        G = convexified(pr.terminal_cost, end, x, 0, ("terminal",))
+        G = convexified(pr.terminal_cost, x, 0, ("terminal",))
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
         first_fn = None if self.first_stage_cost is None else \
-            backward(path + first, f"{name}_riccati_backward_first", ("path", "first"))
-        return terminal, backward(path, f"{name}_riccati_backward", ("path",)), first_fn
+            backward(f"{name}_riccati_backward_first", ("path", "first"))
+        return terminal, backward(f"{name}_riccati_backward", ("path",)), first_fn
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:
