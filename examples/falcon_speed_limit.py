@@ -21,9 +21,10 @@ def make_limited(name="falcon_speed_limit", horizon=10, soft=None):
     limits = {"soft": soft, "scale": 0.1, "barrier": BARRIER}
     ocp.constrain(x[3], lower=-SURGE_LIMIT, upper=SURGE_LIMIT, name="surge_limit", **limits)
     ocp.constrain(x[4], lower=-SWAY_LIMIT, upper=SWAY_LIMIT, name="sway_limit", **limits)
-    # the barriers' curvature at the limits makes ||F|| of a transient far larger than the
-    # Falcon's bound of 100 (in F's units) without a loss of track
-    ocp.solver_options["residual_bound"] = 1e6
+    # the barriers' slopes at the limits make ||F|| of a transient far larger than the
+    # Falcon's bound of 100 (in F's units) without a loss of track: the automatic bound,
+    # which takes the hard constraints' pull at their boundaries
+    ocp.solver_options["residual_bound"] = 0.0
     return ocp
 
 

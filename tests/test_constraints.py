@@ -18,7 +18,8 @@ from codegen.check.closed_loop import RunSettings, simulate
 from codegen.check.oracle import OracleNLP, sample_violations
 from codegen.check.verify import generated_for, verify
 from codegen.derive import OcpFunctions
-from codegen.derive.constraints import RELAX, relaxed_log, stage_curvature, stage_term, term
+from codegen.derive.constraints import (RELAX, relaxed_log, stage_curvature, stage_indices,
+                                        stage_term, term)
 from codegen.errors import ProblemError
 from codegen.solvers import get as solver_family
 from codegen.status import DIVERGED, RECOVERED, SOFT_ACTIVE
@@ -102,14 +103,17 @@ def test_constraint_curvature_is_the_penaltys_along_the_constraint_gradient():
     assert indefinite > 0  # where the Gershgorin shift of the whole term was needed
 
 
-def test_hard_obstacle_is_tracked_like_the_exact_nmpc(build_root):
+@pytest.mark.parametrize("scenario", ["eight", "eight-from-reference"])
+def test_hard_obstacle_is_tracked_like_the_exact_nmpc(build_root, scenario):
     """The keep-out circle on the unicycle's path, hard, through the obstacle's encounter
-    (the first 12 s of eight): within 1.25x of the exact NMPC of the same OCP on every
-    output, inside the barrier's relaxation as the exact NMPC is, no divergence. With the
-    Gershgorin shift of the term's Hessian it was 1.7x (the vehicle slid around late)."""
+    (the first 12 s): within 1.25x of the exact NMPC of the same OCP on every output, inside
+    the barrier's relaxation as the exact NMPC is, no divergence. With the Gershgorin shift
+    of the term's Hessian it was 1.7x (the vehicle slid around late); from the reference
+    (a start with a small residual) the automatic residual bound without the constraint's
+    pull reported DIVERGED next to the obstacle (||F|| 7.8e3 against a bound of 7.3e3)."""
     from conftest import EXAMPLES
     from codegen.problem import load_problem
-    report = verify(load_problem(EXAMPLES / "unicycle_obstacle.py"), "eight", duration=12.0,
+    report = verify(load_problem(EXAMPLES / "unicycle_obstacle.py"), scenario, duration=12.0,
                     root=build_root, oracle="barrier")
     assert report["passed"], report["failures"]
     for k, mse in report["mse"].items():
@@ -118,6 +122,42 @@ def test_hard_obstacle_is_tracked_like_the_exact_nmpc(build_root):
         max(1.25 * report["oracle_max_constraint_violation"], 1e-4)
     c = report["_runs"]["C"]
     assert not np.any(c.status & (DIVERGED | RECOVERED))
+
+
+@pytest.mark.fast
+def test_constraint_pull_is_the_boundary_slope_along_the_constraint_gradients():
+    """The automatic residual bound's scale of the hard constraints: F_i = sum over the
+    stages k of slope * dg(x_k)/du_i (path: dtau-weighted like the costs, terminal: not),
+    slope = 2 barrier / (delta scale); checked by central differences of the predicted
+    states. Soft constraints pull nothing."""
+    pr = cart(equality=True)
+    ocp = OcpFunctions(pr)
+    hard = [c for c in pr.general_constraints if c.soft is None]
+    assert hard and len(hard) < len(pr.general_constraints)
+    N, nu, nx = pr.N, pr.nu, pr.nx
+    rng = np.random.default_rng(3)
+    U = rng.uniform(-0.5, 0.5, N * nu)
+    x0 = np.array([0.1, 0.2])
+    P = np.tile([0.0, 0.3], N + 1)
+    dtau = 0.05
+    th, w = pr.default_parameters(), pr.default_weights()
+    pull = np.array(ocp.constraint_pull(U, x0, P, dtau, th, w)).ravel()
+
+    def pulled(U):
+        X = np.array(ocp.predicted_states(U, x0, P, dtau, th)).reshape(N + 1, nx)
+        J = 0.0
+        for c in hard:
+            g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
+            slope = 2 * c.barrier / (RELAX * c.scale)
+            for i, j in stage_indices(c, N):
+                gi = np.array(g(X[i], U[nu * j: nu * (j + 1)], P[2 * i: 2 * i + 2], th)).ravel()
+                J += (1 if c.stage == "terminal" else dtau) * slope * float(np.sum(gi))
+        return J / dtau
+
+    h = 1e-6
+    fd = np.array([(pulled(U + h * e) - pulled(U - h * e)) / (2 * h) for e in np.eye(N * nu)])
+    assert np.any(np.abs(pull) > 1.0)
+    assert np.allclose(pull, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(pull)))
 
 
 def test_terms_enter_the_costs_of_their_stages():

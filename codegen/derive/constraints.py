@@ -93,6 +93,18 @@ def stage_curvature(problem: Problem, stage: str, v: ca.SX, hard: bool = True) -
     return out
 
 
+def boundary_pull(c: Constraint, g: ca.SX) -> ca.SX:
+    """A hard constraint's barrier slope at its boundary (2 barrier / (delta scale), the
+    largest pull it holds without a violation) times g, one side of every entry: the term
+    whose gradient is the largest an active hard constraint adds to the residual."""
+    out = ca.SX(0)
+    if c.soft is None:
+        slope = 2 * c.barrier / (RELAX * c.scale)
+        for k in {k for k, _, _ in sides(c)}:
+            out += slope * g[k]
+    return out
+
+
 def violation(c: Constraint, g: ca.SX) -> ca.SX:
     """The largest violation of c at g (0 inside), in the constraint's own units."""
     out = ca.SX(0)

@@ -264,6 +264,29 @@ class OcpFunctions:
                            {"cse": True})
 
     @cached_property
+    def constraint_pull(self) -> ca.Function | None:
+        """(U, x0, P, dtau, params, weights) -> F: the residual of the hard constraints alone,
+        each pulling at its barrier's slope at the boundary on every stage it holds on; the
+        scale of the residual an active hard constraint gives (the automatic residual bound
+        takes it). None when the problem has no hard general constraint."""
+        pr = self.problem
+        hard = [c for c in pr.general_constraints if c.soft is None]
+        if not hard:
+            return None
+        U, x0, P, dtau, th, w = self._horizon_symbols
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
+        J = ca.SX(0)
+        for c in hard:
+            g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
+            weight = 1 if c.stage == "terminal" else dtau  # J = g(x_N) + sum dtau l_i
+            for i, j in constraints.stage_indices(c, self.N):
+                J += weight * constraints.boundary_pull(c, g(xs[i], us[j], ps[i], th))
+        return ca.Function(f"{pr.name}_constraint_pull", [U, x0, P, dtau, th, w],
+                           [ca.densify(ca.gradient(J, U) / dtau)],
+                           ["U", "x0", "P", "dtau", "params", "weights"], ["F"], {"cse": True})
+
+    @cached_property
     def predicted_states(self) -> ca.Function:
         """X(U, x0, P, dtau, params): the predicted states x_0..x_N, stacked."""
         U, x0, P, dtau, th, _ = self._horizon_symbols

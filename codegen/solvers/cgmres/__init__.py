@@ -152,6 +152,8 @@ class CgmresFamily(SolverFamily):
                 functions.append(ocp.riccati_backward_first(options.hessian, reuse))
         if ocp.violation is not None:
             functions.append(ocp.violation)
+        if self._pulls(options, ocp):
+            functions.append(ocp.constraint_pull)
         if ocp.hold is not None:
             functions.append(ocp.hold)
         if problem.reference_mode == "compiled":
@@ -159,6 +161,11 @@ class CgmresFamily(SolverFamily):
         if ocp.fallback is not None and options.recovery == "reinit":
             functions.append(ocp.fallback)
         return functions
+
+    @staticmethod
+    def _pulls(options, ocp) -> bool:
+        """Whether the automatic residual bound takes the hard constraints' pull."""
+        return not options.residual_bound > 0.0 and ocp.constraint_pull is not None
 
     def context(self, problem, options, ocp, scenario, preset: str) -> dict:
         n = problem.N * problem.nu
@@ -173,6 +180,7 @@ class CgmresFamily(SolverFamily):
         spA, spB = ocp.jacobian_sparsity
         return {
             "gauss_newton": options.step == "gauss_newton",
+            "constraint_pull": self._pulls(options, ocp),
             "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
             "first_stage": ocp.first_stage_cost is not None,

@@ -68,8 +68,9 @@ class CGMRESOptions:
                                           open_min=True, open_max=True,
                                           c="FRACTION_TO_BOUNDARY")
     residual_bound: float = setting(1e3, "||G|| above this reports DIVERGED (tracking lost); 0: "
-                                    "automatic, max(1e3, 100 ||G|| of the initial input guess "
-                                    "at the start)", minimum=0, c="RESIDUAL_BOUND")
+                                    "automatic, max(1e3, 100 (||G|| of the initial input guess "
+                                    "at the start + that of the hard constraints pulling at "
+                                    "their boundary slopes))", minimum=0, c="RESIDUAL_BOUND")
     warm_start: bool = setting(True, "the continuation GMRES starts from the previous Udot",
                                kind="bool")
     formulation: str = setting("barrier", "input bounds: primal barrier or condensed "

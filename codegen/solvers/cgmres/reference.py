@@ -36,7 +36,8 @@ from .options import CGMRESOptions, barrier_chunk
 
 
 # residual_bound = 0: DIVERGED above max(AUTO_RESIDUAL_FLOOR, AUTO_RESIDUAL_FACTOR times the
-# residual of the initial input guess at the start), in the scale of the problem's gradients.
+# residual of the initial input guess at the start, plus that of the hard constraints pulling
+# at their boundary slopes), in the scale of the problem's gradients.
 AUTO_RESIDUAL_FACTOR = 100.0
 AUTO_RESIDUAL_FLOOR = 1e3
 
@@ -69,6 +70,8 @@ class CGMRESController:
                 if reuse else None
         self._fallback = evaluator(self.ocp.fallback)
         self._violation = evaluator(self.ocp.violation)
+        self._pull = evaluator(self.ocp.constraint_pull) if not options.residual_bound > 0.0 \
+            else None
         self.constraint_violation = 0.0  # worst hard violation over the last prediction
         self.reinit_pending = False
         self.runtime_reference = problem.reference_mode == "runtime"
@@ -245,7 +248,11 @@ class CGMRESController:
         status = OK
         self.residual_limit = o.residual_bound
         if not o.residual_bound > 0.0:  # automatic: in the scale of this problem's gradients
-            scale = AUTO_RESIDUAL_FACTOR * norm(self.F0(U, x0, P, dtau))
+            scale = norm(self.F0(U, x0, P, dtau))
+            if self._pull is not None:
+                scale += norm(np.array(self._pull(U, x0, P, dtau, self.params,
+                                                  self.weights)).ravel())
+            scale = AUTO_RESIDUAL_FACTOR * scale
             self.residual_limit = scale if scale > AUTO_RESIDUAL_FLOOR else AUTO_RESIDUAL_FLOOR
         for level in range(o.gamma_levels):
             if level > 0:
