@@ -221,6 +221,10 @@ def parser() -> argparse.ArgumentParser:
                         "MSE and the suboptimality of the C run against it")
     v.add_argument("--bounds", choices=["barrier", "hard"], default="barrier",
                    help="input bounds of the oracle: the solver's barrier, or hard")
+    v.add_argument("--split", action="store_true",
+                   help="both closed loops through the split update (prepare before the "
+                        "measurement, feedback after it: the build gets the solver option "
+                        "split_update); no step-by-step replay")
     v.add_argument("--plot", default=None, metavar="FILE.png",
                    help="write a plot overlaying the C, Python (and oracle) runs")
     v.add_argument("--json", action="store_true", help="print one JSON object")
@@ -557,6 +561,11 @@ def cmd_verify(args) -> int:
     family = _family(args, problem)
     if args.oracle:
         _oracle_allowed(family, "--oracle")
+    if args.split and not family.split_option:
+        raise UsageError(f"--split: the {family.name} solver has no split update")
+    if args.split and args.float:
+        raise UsageError("--split: not with --float (the float build is judged against the "
+                         "double build's update)")
     if args.float:
         if args.tolerance != 1e-8:
             raise UsageError("--tolerance: the float build is judged against the double build "
@@ -568,7 +577,7 @@ def cmd_verify(args) -> int:
                     options={"controller": args.controller} if args.controller else None,
                     progress=Progress("closed loops" + (" and oracle" if args.oracle else "")),
                     plant_overrides=dict(args.plant_param), disturbance=dict(args.disturbance),
-                    oracle=args.bounds if args.oracle else None)
+                    oracle=args.bounds if args.oracle else None, split=args.split)
     if args.plot:
         from .check.plot import plot_runs
         plot_runs(problem, report["_runs"], args.plot,
@@ -579,7 +588,8 @@ def cmd_verify(args) -> int:
     else:
         print(f"verify {report['problem']} scenario {report['scenario']} N = {report['horizon']} "
               f"({report['solver']}, {report['preset']} preset), {report['steps']} samples")
-        print(f"  replay: max relative deviation of U {report['max_rel_step_dev']:.3g}")
+        print("  replay: not run (split update)" if report["max_rel_step_dev"] is None else
+              f"  replay: max relative deviation of U {report['max_rel_step_dev']:.3g}")
         checked = "" if report["closed_loop_checked"] else \
             " (not checked: the run lost track, rounding differences may grow)" \
             if report["closed_loop_sensitivity"] is None else \
@@ -614,7 +624,7 @@ def _verify_float(problem, family, args) -> int:
                                   {"controller": args.controller} if args.controller else None,
                                   plant_overrides=dict(args.plant_param),
                                   disturbance=dict(args.disturbance),
-                                  oracle=args.bounds if args.oracle else None)
+                                  oracle=args.bounds if args.oracle else None, split=args.split)
     if args.plot:
         from .check.plot import plot_runs
         plot_runs(problem, report["_runs"], args.plot,
@@ -715,8 +725,18 @@ def cmd_bench(args) -> int:
         else:
             print(f"skipping the Optimization Engine: {peers.open_available()}", file=sys.stderr)
         from .studies import acados_peer  # ours: the first preset measured
+        split = None
+        if family.split_option and configs[0][2] in (None, family.default_preset):
+            from .check.harness import build_harness
+            g = generated_for(gen.problem, args.scenario, configs[0][2], root, family.name,
+                              **{family.split_option: True})
+            work = root / "acados" / f"ours-split-{g.path.name}"
+            work.mkdir(parents=True, exist_ok=True)
+            split = (g, tracking_mse(g.problem, build_harness(g, root).closed_loop(
+                settings, work, split=True)))
         report["acados"], report["acados_baseline"] = acados_peer.compare(
-            gen, settings, root, report["peers"][0], args.min_updates, Progress("acados"))
+            gen, settings, root, report["peers"][0], args.min_updates, Progress("acados"),
+            split)
     command = _command_line("bench", args)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,8 @@
 //       calls (residual_timing: residual evaluations to time, spread over the samples),
 //       offsets FILE (rows: added to the true state before the controller sees it),
 //       reinit_at K... (samples at which init is called instead of update),
+//       split 1 (the split update: prepare from the previous sample, then feedback; the
+//       timing is the feedback's),
 //       seed, ops (fuzz: operations of the seeded random driver of fuzz_driver.hpp);
 //       mode batch: batch FILE (many closed loops, one per line: start, plant, disturbance,
 //       noise, sensor events; see parse_loop), output gets one line of metrics per loop,
@@ -233,7 +235,12 @@ void run_loop(const Config &cfg, const LoopSpec &spec, adapter::Controller &ctl,
     ReferenceSignal supply;
     StateVec x;
     std::copy(spec.x0.begin(), spec.x0.begin() + NX, x.v.begin());
+    const bool split = cfg.has("split") && cfg.number("split") != 0.0;
+    if (split && !adapter::Controller::SPLIT)
+        throw std::runtime_error("split: the controller has no split update (solver option "
+                                 "split_update)");
     double u[NU];
+    StateVec previous;  // split: the previous sample's measurement (its input is u)
     for (int k = 0; k <= steps; ++k) {
         const double t = static_cast<double>(k) * dt;
         if (k > 0) x = plant.step(x, u);
@@ -243,10 +250,14 @@ void run_loop(const Config &cfg, const LoopSpec &spec, adapter::Controller &ctl,
         supply_reference(ctl, supply, t);
         const bool init = k == 0 ||
                           std::find(spec.reinit.begin(), spec.reinit.end(), k) != spec.reinit.end();
+        // split: the preparation runs before the measurement; the time is the feedback's
+        if (split && !init) ctl.prepare(t, previous.data(), u);
         const auto start = std::chrono::steady_clock::now();
-        const int status = init ? ctl.init(t, measured.data(), u)
-                                : ctl.update(t, measured.data(), u);
+        const int status = init    ? ctl.init(t, measured.data(), u)
+                           : split ? ctl.feedback(measured.data(), u)
+                                   : ctl.update(t, measured.data(), u);
         const auto stop = std::chrono::steady_clock::now();
+        previous = measured;
         on_sample(k, t, x, u, status,
                   static_cast<long long>(
                       std::chrono::duration_cast<std::chrono::nanoseconds>(stop - start).count()));

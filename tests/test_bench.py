@@ -55,3 +55,20 @@ def test_bench_distributed_controllers(build_root, tmp_path):
     bad = cli("bench", ROOT / "examples" / "falcon_dmpc.py", "--peers", build_root=build_root,
               check=False)
     assert bad.returncode != 0 and "report dmpc" in bad.stderr
+
+
+def test_bench_times_the_split_feedback_alone(build_root):
+    """The default preset's split row: the feedback's instructions (the latency path) are a
+    small fixed number, the same at every N; the preparation costs the whole update."""
+    proc = cli("bench", FALCON, "--horizons", "3,4", "--presets", "gauss-newton",
+               "--duration", "1", "--min-updates", "20", "--json", build_root=build_root)
+    rows = json.loads(proc.stdout)["results"]
+    update = {r["N"]: r for r in rows if r["solver"] == "cgmres/gauss-newton"}
+    split = {r["N"]: r for r in rows if r["solver"] == "cgmres/gauss-newton split: feedback"}
+    assert set(update) == set(split) == {3, 4}
+    fb = [split[N]["instructions_per_update"] for N in (3, 4)]
+    assert abs(fb[0] - fb[1]) <= 0.01 * fb[0], fb  # NU * NX multiply-adds, whatever N
+    for N in (3, 4):
+        assert split[N]["instructions_per_update"] < 0.02 * update[N]["instructions_per_update"]
+        assert split[N]["prepare_instructions"] >= update[N]["instructions_per_update"]
+        assert split[N]["updates"] >= 20 and split[N]["median_us"] > 0

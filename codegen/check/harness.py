@@ -78,9 +78,10 @@ class Harness:
         return cfg
 
     def closed_loop(self, settings: RunSettings, work: Path, params=None, weights=None,
-                    record_solution: bool = False) -> Trajectory:
+                    record_solution: bool = False, split: bool = False) -> Trajectory:
         """The C closed loop; with record_solution, also the input sequence U of every sample
-        (Trajectory.solution holds U, then zeros in place of Udot)."""
+        (Trajectory.solution holds U, then zeros in place of Udot); with split, through the
+        split update (prepare, then feedback: the Python reference's SplitUpdate)."""
         pr = self.generated.problem
         out = work / "closed_loop.csv"
         extra = {}
@@ -89,7 +90,8 @@ class Harness:
             np.savetxt(path, settings.measurement_offsets, fmt="%.17g")
             extra["offsets"] = path
         self._run({"mode": "closed_loop", **self._settings(settings, params, weights),
-                   "solution": int(record_solution), "output": out, **extra}, work)
+                   "solution": int(record_solution), "split": int(split), "output": out,
+                   **extra}, work)
         return self.parse_closed_loop(pr, out, record_solution)
 
     @staticmethod
@@ -138,11 +140,13 @@ class Harness:
             {"mode": "gmres_check", **self._settings(settings, None, None), "output": out}, work)
         return np.loadtxt(out, ndmin=2)
 
-    def timing(self, settings: RunSettings, work: Path, repeat: int = 3) -> np.ndarray:
-        """Wall time (ns) of every update over `repeat` closed loops."""
+    def timing(self, settings: RunSettings, work: Path, repeat: int = 3,
+               split: bool = False) -> np.ndarray:
+        """Wall time (ns) of every update over `repeat` closed loops; with split, of every
+        feedback of the split update (the latency from measurement to input)."""
         out = work / "timing.txt"
         self._run({"mode": "timing", **self._settings(settings, None, None), "repeat": repeat,
-                   "output": out}, work)
+                   "split": int(split), "output": out}, work)
         return np.loadtxt(out, ndmin=1)
 
     def replay(self, settings: RunSettings, trace: np.ndarray, work: Path, params=None,

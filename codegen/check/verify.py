@@ -129,24 +129,38 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
            duration: float | None = None, x0=None, tolerance: float = DEFAULT_TOLERANCE,
            root: Path | None = None, solver: str | None = None, progress=None,
            plant_overrides: dict | None = None, disturbance: dict | None = None,
-           options: dict | None = None, oracle: str | None = None) -> dict:
+           options: dict | None = None, oracle: str | None = None,
+           split: bool = False) -> dict:
     """Run both implementations on one scenario; the report (see `passed`). `options`
     overrides solver settings of the preset. oracle="barrier"|"hard" adds the oracle's
-    closed loop and the suboptimality of the C run against it."""
+    closed loop and the suboptimality of the C run against it. split: both closed loops
+    through the split update (prepare, feedback; solver option split_update), compared in
+    closed loop; the step-by-step replay, of the update alone, is not run (its deviations are
+    None)."""
     root = Path(root or cache_dir())
+    if split:
+        options = {**(options or {}), "split_update": True}
     generated = generated_for(problem, scenario, preset, root, solver, **(options or {}))
     pr = generated.problem
     settings = RunSettings.from_scenario(pr, generated.scenario, duration, x0,
                                          plant_overrides=plant_overrides,
                                          disturbance=disturbance)
-    py = simulate(pr, generated.controller(), settings, generated.ocp, progress=progress,
-                  record_solution=True)
+    def controller():
+        if not split:
+            return generated.controller()
+        from ..solvers.cgmres.reference import SplitUpdate
+        return SplitUpdate(generated.controller())
+
+    py = simulate(pr, controller(), settings, generated.ocp, progress=progress,
+                  record_solution=not split)
     with _harness(generated, settings, root) as (h, work):
-        c = h.closed_loop(settings, work, record_solution=oracle is not None)
-        replayed = h.replay(settings, py.replay_trace(), work)
+        c = h.closed_loop(settings, work, record_solution=oracle is not None, split=split)
+        replayed = None if split else h.replay(settings, py.replay_trace(), work)
     n = generated.family.solution_size(pr, generated.options)
-    step_dev = max_rel_dev(replayed[:, 3:3 + n], py.solution[:, :n])
-    step_rate_dev = max_rel_dev(replayed[:, 3 + n:], py.solution[:, n:])
+    step_dev = step_rate_dev = None
+    if replayed is not None:
+        step_dev = max_rel_dev(replayed[:, 3:3 + n], py.solution[:, :n])
+        step_rate_dev = max_rel_dev(replayed[:, 3 + n:], py.solution[:, n:])
     state_dev = max_rel_dev(c.x, py.x)
     input_dev = max_rel_dev(c.u, py.u)
     c_summary, py_summary = run_summary(pr, c), run_summary(pr, py)
@@ -158,11 +172,11 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
         # tolerance amplifies rounding too, and only the replay can compare C and Python
         probe = RunSettings(**{**vars(settings), "x0": settings.x0 * (1.0 + SENSITIVITY_PROBE)
                                + SENSITIVITY_PROBE})
-        moved = simulate(pr, generated.controller(), probe, generated.ocp)
+        moved = simulate(pr, controller(), probe, generated.ocp)
         sensitivity = max_rel_dev(moved.x, py.x)
         closed_loop_checked = not sensitivity > tolerance
     failures = []
-    if not step_dev <= tolerance:
+    if step_dev is not None and not step_dev <= tolerance:
         failures.append(f"replay: U deviates by {step_dev:.3g} relative (> {tolerance:g})")
     if closed_loop_checked and not max(state_dev, input_dev) <= tolerance:
         failures.append(f"closed loop: states deviate by {state_dev:.3g}, inputs by "

@@ -82,14 +82,8 @@ class OcpFunctions:
         x, u, p, th = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym
         dtau = ca.SX.sym("dtau")
         f = ca.Function("f", [x, u, p, th], [self._f_nominal])
-        if pr.discretization == "euler":
-            phi = f(x, u, p, th)
-        else:  # rk4, input and reference held over the step
-            k1 = f(x, u, p, th)
-            k2 = f(x + 0.5 * dtau * k1, u, p, th)
-            k3 = f(x + 0.5 * dtau * k2, u, p, th)
-            k4 = f(x + dtau * k3, u, p, th)
-            phi = (k1 + 2 * k2 + 2 * k3 + k4) / 6
+        phi = f(x, u, p, th) if pr.discretization == "euler" else \
+            rk4_slope(f, x, u, p, th, dtau)
         return ca.Function("Phi", [x, u, p, dtau, th], [ca.densify(phi)],
                            ["x", "u", "p", "dtau", "params"],
                            ["phi"])
@@ -285,6 +279,20 @@ class OcpFunctions:
         return ca.Function(f"{pr.name}_constraint_pull", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.gradient(J, U) / dtau)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["F"], {"cse": True})
+
+    @cached_property
+    def sample_prediction(self) -> ca.Function:
+        """(x, u, p, h, params) -> the model's state after a sample of length h from x with u
+        and p held, by one classical RK4 step whatever the OCP's discretization (the split
+        update's predicted state: off the latency path, and its error is what the feedback
+        must correct)."""
+        pr = self.problem
+        h = ca.SX.sym("h")
+        x, u, p, th = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym
+        f = ca.Function("f", [x, u, p, th], [self._f_nominal])
+        return ca.Function(f"{pr.name}_sample_prediction", [x, u, p, h, th],
+                           [ca.densify(x + h * rk4_slope(f, x, u, p, th, h))],
+                           ["x", "u", "p", "h", "params"], ["x_next"], {"cse": True})
 
     @cached_property
     def predicted_states(self) -> ca.Function:
@@ -563,6 +571,15 @@ class OcpFunctions:
         return ca.Function(f"{pr.name}_riccati_forward", [Anz, Bnz, dx, Kv, k],
                            [ca.densify(du), ca.densify(ca.mtimes(A, dx) + ca.mtimes(B, du))],
                            ["A", "B", "dx", "K", "k"], ["du", "dx_next"], {"cse": True})
+
+
+def rk4_slope(f: ca.Function, x, u, p, th, h) -> ca.SX:
+    """The classical RK4 slope of x' = f(x, u, p, th) over a step h, u and p held."""
+    k1 = f(x, u, p, th)
+    k2 = f(x + 0.5 * h * k1, u, p, th)
+    k3 = f(x + 0.5 * h * k2, u, p, th)
+    k4 = f(x + h * k3, u, p, th)
+    return (k1 + 2 * k2 + 2 * k3 + k4) / 6
 
 
 def nonzeros(M: ca.SX) -> ca.SX:

@@ -140,6 +140,8 @@ class SolverFamily:
                       common ones
       baseline_preset the preset that cost figures are stated against (the published
                       algorithm as it stands), or None
+      split_option    the boolean option that adds the split update (prepare/feedback:
+                      harness key `split`) to its default preset's build, or None
     """
 
     name: str = ""
@@ -155,6 +157,7 @@ class SolverFamily:
     sample_values: bool = False
     status_flags: tuple[str, ...] = ()
     baseline_preset: str | None = None
+    split_option: str | None = None
 
     @property
     def template_dir(self) -> Path:

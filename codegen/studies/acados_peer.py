@@ -307,31 +307,46 @@ def run(generated: Generated, settings: RunSettings, config: AcadosConfig, root:
 
 
 def our_update_times_us(generated: Generated, settings: RunSettings, root: Path,
-                        min_updates: int = 1000) -> np.ndarray:
+                        min_updates: int = 1000, split: bool = False) -> np.ndarray:
     """Wall times (us) of our generated C's updates on the same closed loop, pinned like the
-    driver: measured next to acados' runs, so that both see the same machine."""
+    driver: measured next to acados' runs, so that both see the same machine (split: of the
+    feedback of the split update)."""
     from ..check.harness import build_harness
     from .bench import wall_times_us
     steps = settings.steps(generated.problem.sample_time)
     work = Path(root) / "acados" / f"ours-{generated.path.name}"
     return wall_times_us(build_harness(generated, root), settings, work,
-                         max(1, -(-min_updates // steps)))
+                         max(1, -(-min_updates // steps)), split)
 
 
 def compare(generated: Generated, settings: RunSettings, root: Path, ours: dict,
-            min_updates: int = 1000, progress=None) -> tuple[list[dict], dict]:
+            min_updates: int = 1000, progress=None,
+            split: tuple[Generated, dict] | None = None) -> tuple[list[dict], dict]:
     """Every configuration of CONFIGS, and our build timed right before and after them (so
     that both see the same machine): (acados rows, our baseline). `ours`: the peer row of
-    our build (its label and MSE)."""
-    times = [our_update_times_us(generated, settings, root, min_updates)]
+    our build (its label and MSE); split: the build with the split update and the MSE of its
+    closed loop, whose feedback is timed the same way."""
+    def ours_now():
+        out = [our_update_times_us(generated, settings, root, min_updates)]
+        if split is not None:
+            out.append(our_update_times_us(split[0], settings, root, min_updates, True))
+        return out
+
+    times = [ours_now()]
     rows = []
     for i, config in enumerate(CONFIGS):
         rows.append(run(generated, settings, config, root, min_updates))
         if progress:
             progress(i + 1, len(CONFIGS))
-    times.append(our_update_times_us(generated, settings, root, min_updates))
-    us = np.concatenate(times)
-    return rows, {"solver": ours["peer"], "N": generated.problem.N, "updates": int(us.size),
-                  "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-                  "mse": ours["mse"]}
+    times.append(ours_now())
+    us = np.concatenate([t[0] for t in times])
+    baseline = {"solver": ours["peer"], "N": generated.problem.N, "updates": int(us.size),
+                "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+                "mse": ours["mse"]}
+    if split is not None:
+        fb = np.concatenate([t[1] for t in times])
+        baseline["split"] = {"feedback_median_us": float(np.median(fb)),
+                             "feedback_p99_us": float(np.percentile(fb, 99)),
+                             "mse": split[1]}
+    return rows, baseline
 

@@ -49,8 +49,10 @@ class Profile:
     functions: dict[str, float] = field(default_factory=dict)   # inclusive, per update
 
 
-def callgrind_profile(harness: Harness, settings: RunSettings, work: Path) -> Profile:
-    """valgrind --tool=callgrind --toggle-collect=<prefix>_update over one closed loop."""
+def callgrind_profile(harness: Harness, settings: RunSettings, work: Path,
+                      function: str = "update", split: bool = False) -> Profile:
+    """valgrind --tool=callgrind --toggle-collect=<prefix>_<function> over one closed loop
+    (split: through the split update, whose calls are <prefix>_prepare and _feedback)."""
     if not valgrind_available():
         raise BuildError("valgrind not found (apt install valgrind): needed for instruction "
                          "counts")
@@ -59,9 +61,10 @@ def callgrind_profile(harness: Harness, settings: RunSettings, work: Path) -> Pr
     out = work / "callgrind.out"
     cfg = work / "callgrind.cfg"
     harness._write_config({"mode": "timing", **harness._settings(settings, None, None),
-                           "repeat": 1, "output": work / "callgrind_times.txt"}, cfg)
+                           "repeat": 1, "split": int(split),
+                           "output": work / "callgrind_times.txt"}, cfg)
     proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-                           f"--toggle-collect={prefix}_update", *harness.command(cfg)],
+                           f"--toggle-collect={prefix}_{function}", *harness.command(cfg)],
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"callgrind run failed: {proc.stderr.strip()[-500:]}")
@@ -106,9 +109,12 @@ def _pinned_run(harness: Harness, settings: RunSettings, work: Path, mode: str,
     return np.loadtxt(out, ndmin=1)
 
 
-def wall_times_us(harness: Harness, settings: RunSettings, work: Path, repeat: int) -> np.ndarray:
-    """Wall time of every update (us) over `repeat` closed loops, pinned to one core."""
-    return _pinned_run(harness, settings, work, "timing", "timing run", repeat=repeat) / 1e3
+def wall_times_us(harness: Harness, settings: RunSettings, work: Path, repeat: int,
+                  split: bool = False) -> np.ndarray:
+    """Wall time of every update (us) over `repeat` closed loops, pinned to one core; split:
+    of every feedback of the split update (the latency from measurement to input)."""
+    return _pinned_run(harness, settings, work, "timing", "timing run", repeat=repeat,
+                       split=int(split)) / 1e3
 
 
 def residual_time_us(harness: Harness, settings: RunSettings, work: Path,
@@ -137,7 +143,11 @@ def configurations(family, presets: list[str] | None = None,
                 for p in (presets or [None]) for c in chosen]
     chosen = presets or [family.default_preset] + [p for p in family.presets
                                                     if p != family.default_preset]
-    return [(f"{family.name}/{p}", family.name, p, {}) for p in chosen]
+    out = [(f"{family.name}/{p}", family.name, p, {}) for p in chosen]
+    if family.split_option and family.default_preset in chosen:  # its split update's feedback
+        out.append((f"{family.name}/{family.default_preset} split: feedback", family.name,
+                    family.default_preset, {family.split_option: True}))
+    return out
 
 
 def run(problem, configs: list[tuple[str, str, str | None, dict]], horizons: list[int],
@@ -159,12 +169,16 @@ def run(problem, configs: list[tuple[str, str, str | None, dict]], horizons: lis
             settings = RunSettings.from_scenario(pr, gen.scenario, duration)
             steps = settings.steps(pr.sample_time)
             work = root / "bench" / f"{gen.path.name}-N{N}"
-            us = wall_times_us(harness, settings, work, max(1, math.ceil(min_updates / steps)))
+            split = bool(gen.family.split_option and overrides.get(gen.family.split_option))
+            us = wall_times_us(harness, settings, work, max(1, math.ceil(min_updates / steps)),
+                               split)
             base = residual_time_us(harness, settings, work)
             # the floor: the model function that dominates an update, times its evaluations
             floor = gen.family.floor_function(pr, gen.options)
             floor_fn, evals = floor if floor else (None, gen.family.evaluations_per_update(
                 gen.options))
+            if split:  # the feedback evaluates no model function
+                floor_fn, evals = None, 0
             row = {"solver": label, "preset": gen.preset, "N": N,
                    "scenario": gen.scenario.name, "updates": int(us.size),
                    "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
@@ -174,8 +188,13 @@ def run(problem, configs: list[tuple[str, str, str | None, dict]], horizons: lis
                    "workspace_bytes": harness.info()["workspace_bytes"],
                    "instructions_per_update": None}
             if valgrind_available():
-                prof = callgrind_profile(harness, settings, work / "callgrind")
+                prof = callgrind_profile(harness, settings, work / "callgrind",
+                                         "feedback" if split else "update", split)
                 row["instructions_per_update"] = prof.per_update
+                if split:  # what the preparation before each feedback costs
+                    row["prepare_instructions"] = callgrind_profile(
+                        harness, settings, work / "callgrind_prepare", "prepare",
+                        True).per_update
                 if floor_fn is not None:
                     per_f = prof.functions.get(floor_fn, math.nan) / evals
                     floor = per_f * evals
@@ -238,6 +257,15 @@ def markdown(report: dict, command: str, machine: str, version: str) -> str:
               "made of (inclusive) times its evaluations per update. Overhead: the rest of the "
               "update (linear algebra, bound terms, reference, safeguard) relative to the floor. "
               "A family whose updates have no single dominant function shows '-'.", ""]
+    split = [r for r in report["results"] if r.get("prepare_instructions")]
+    if split:
+        lines += ["A `split: feedback` row times and counts the feedback of the split update "
+                  "alone (`<prefix>_feedback`: the prepared input corrected by the first-stage "
+                  "gain, the latency from measurement to input); its preparation "
+                  "(`<prefix>_prepare`, before the measurement: the state prediction and the "
+                  "whole update) costs " + ", ".join(
+                      f"{r['prepare_instructions']:,.0f} instructions at N = {r['N']}"
+                      for r in split) + ".", ""]
     if report["scaling"]:
         lines += ["## Scaling in N", ""]
         lines += table(["solver", "exponent of time", "exponent of instructions"],
@@ -312,4 +340,16 @@ def acados_markdown(rows: list[dict], ours: dict) -> list[str]:
               f"({fast['total_median_us'] / ours['median_us']:.1f}x than its preparation plus "
               "feedback). MSE ours / acados': "
               + ", ".join(f"{k} {v:.3f}" for k, v in mse.items()) + ".", ""]
+    split = ours.get("split")
+    if split:
+        ratio = fast["feedback_median_us"] / split["feedback_median_us"]
+        mse = {k: split["mse"][k] / fast["mse"][k] if fast["mse"][k] > 0 else math.nan
+               for k in labels}
+        lines += [f"Ours split (the same build with `split_update`, prepare before the "
+                  "measurement and feedback after it, as acados' two phases; same window): "
+                  f"the feedback {split['feedback_median_us']:.3f} us median, "
+                  f"{split['feedback_p99_us']:.3f} us p99, **{ratio:.0f}x** less latency than "
+                  "acados' fastest feedback phase; its preparation is the whole update above. "
+                  "MSE ours split / acados': "
+                  + ", ".join(f"{k} {v:.3f}" for k, v in mse.items()) + ".", ""]
     return lines

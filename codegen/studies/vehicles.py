@@ -211,8 +211,15 @@ def vehicles_table(problem: Problem, scenarios: list[str], horizons: list[int], 
     from ..problem import load_problem
     from .reports import BuildChoice
     choice = choice or BuildChoice()
+
+    def load_also(path):  # --settings decides the builds of every problem of the report
+        p = load_problem(path)
+        if choice.settings is not None:
+            p.use_settings(Path(choice.settings).resolve())
+        return p
+
     problems = [(problem.replace(N=N), scenarios) for N in horizons] + [
-        (p, list(p.scenarios)) for p in (load_problem(a) for a in also)]
+        (p, list(p.scenarios)) for p in (load_also(a) for a in also)]
     oracles = Oracles(root / "oracle")
     all_cases = []
     for pr, scs in problems:

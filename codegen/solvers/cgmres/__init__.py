@@ -22,6 +22,7 @@ class CgmresFamily(SolverFamily):
     presets = _options.PRESETS
     default_preset = _options.DEFAULT_PRESET
     baseline_preset = "dissertation"  # Algorithm 6 as published
+    split_option = "split_update"
     variants = _options.VARIANTS
     status_flags = ("CLIPPED", "NO_REFERENCE", "RECOVERED", "FALLBACK", "SOFT_ACTIVE")
     # every general constraint as a term of the costs (derive/constraints.py); an equality
@@ -145,6 +146,7 @@ class CgmresFamily(SolverFamily):
                 functions.append(ocp.residual_lin)
             functions += [ocp.terminal_hessian(options.hessian),
                           ocp.riccati_backward(options.hessian, reuse), ocp.riccati_forward]
+            functions += [ocp.sample_prediction] if options.split_update else []
             if reuse:
                 functions += [] if options.stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)

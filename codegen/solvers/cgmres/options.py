@@ -32,6 +32,10 @@ class CGMRESOptions:
                                          "product of as many distance factors as stay normal "
                                          "numbers in float (barrier_chunk), not one log each",
                                          kind="bool")
+    split_update: bool = setting(False, "gauss_newton: also the split update, prepare (the "
+                                 "update at the predicted state, before the measurement) and "
+                                 "feedback (the prepared input corrected by the first-stage "
+                                 "gain: the latency path)", kind="bool")
     stagewise: bool = setting(False, "the horizon's model functions as per-stage CasADi "
                               "functions called in a C loop: code size independent of N (else "
                               "one straight-line function per pass over the horizon: faster)",
@@ -97,6 +101,9 @@ class CGMRESOptions:
         if self.reuse_factorization and self.step != "gauss_newton":
             raise ProblemError("solver option reuse_factorization: only for step = "
                                "gauss_newton (the continuation step has no factorization)")
+        if self.split_update and self.step != "gauss_newton":
+            raise ProblemError("solver option split_update: only for step = gauss_newton (its "
+                               "feedback takes the Riccati sweep's first-stage gain)")
         if self.stagewise and problem.general_constraints:
             raise ProblemError("solver option stagewise: not with general constraints (their "
                                "terms and violations are whole-horizon functions)")

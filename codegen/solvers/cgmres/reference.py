@@ -45,6 +45,36 @@ AUTO_RESIDUAL_FLOOR = 1e3
 NONE, LOWER, UPPER, BOTH = 0, 1, 2, 3
 
 
+# The statuses after which the first-stage gain does not describe the prepared input: the
+# sample was not taken, or the plan was replaced (fallback, re-initialization).
+NO_GAIN = (NONFINITE_INPUT | DIVERGED | BAD_TIME | NOT_INITIALIZED | NO_REFERENCE | BAD_ARGUMENT
+           | RECOVERED | FALLBACK)
+
+
+class SplitUpdate:
+    """A controller driven through its split update (the harness's `split` mode): at every
+    sample after init, prepare from the previous sample's measured state and applied input,
+    then feedback at the new measurement."""
+
+    def __init__(self, controller: "CGMRESController"):
+        self.controller = controller
+        self._last = None
+
+    def init(self, t0: float, x0):
+        u, status = self.controller.init(t0, x0)
+        self._last = (np.array(x0, dtype=float), u.copy())
+        return u, status
+
+    def update(self, t: float, x):
+        self.controller.prepare(t, *self._last)
+        u, status = self.controller.feedback(x)
+        self._last = (np.array(x, dtype=float), u.copy())
+        return u, status
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+
 class CGMRESController:
     """Python reference of the generated C solver (same algorithm, same operation order)."""
 
@@ -69,6 +99,9 @@ class CGMRESController:
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
                 if reuse else None
         self._fallback = evaluator(self.ocp.fallback)
+        self._sample_prediction = evaluator(self.ocp.sample_prediction) \
+            if options.split_update else None
+        self._prepared = False
         self._violation = evaluator(self.ocp.violation)
         self._pull = evaluator(self.ocp.constraint_pull) if not options.residual_bound > 0.0 \
             else None
@@ -217,6 +250,7 @@ class CGMRESController:
         """Newton-GMRES with the gamma continuation at (x0, t0); returns (u0, status)."""
         x0 = np.array(x0, dtype=float)
         self.initialized = False
+        self._prepared = False
         self.U = self.U0.copy()
         u, status = self._start(t0, t0, x0)
         if not self.initialized:
@@ -661,6 +695,65 @@ class CGMRESController:
         if self._violation is not None and not status & DIVERGED:
             status |= self._measure_constraints(x, P, dtau)
         return self._recover(status | self._monitor(), x, P, Pdot)
+
+    # ---- the split update (the C's <prefix>_prepare / <prefix>_feedback) --------------------
+    def prepare(self, t_next: float, x, u) -> int:
+        """The update of t_next at the state predicted from (x, u), the state measured and the
+        input applied at the previous sample (the model over the sample by one RK4 step)."""
+        if self._sample_prediction is None:
+            raise UsageError("prepare: build with the solver option split_update")
+        x, u = np.array(x, dtype=float), np.array(u, dtype=float)
+        self._prepared, self._gain_valid = self.initialized, False
+        self._u_prep = self.U[:self.nu].copy() if self.initialized else self.U0[:self.nu].copy()
+        status = OK
+        if not self.initialized:
+            status = NOT_INITIALIZED
+        elif not np.all(np.isfinite(x)) or not self._settings_finite():
+            status = NONFINITE_INPUT
+        elif not math.isfinite(t_next) or not np.all(np.isfinite(u)):
+            status = NONFINITE_INPUT
+        elif not t_next - self.t_prev > 0.0:
+            status = BAD_TIME
+        else:
+            h = t_next - self.t_prev
+            self._x_hat = np.array(self._sample_prediction(
+                x, u, self.P_prev[:self.nref], h, self.params)).ravel()
+            if np.all(np.isfinite(self._x_hat)):
+                self._u_prep, status = self.update(t_next, self._x_hat)
+            else:
+                status = NONFINITE_INPUT
+        self._prep_status = status
+        self._gain_valid = not status & NO_GAIN
+        return status
+
+    def feedback(self, x) -> tuple[np.ndarray, int]:
+        """The prepared input corrected by the first-stage gain of the last Riccati sweep,
+        u_prep + K_0 (x - x_hat), kept strictly inside the bounds."""
+        x = np.array(x, dtype=float)
+        if not self.initialized:
+            return self.U0[:self.nu].copy(), NOT_INITIALIZED
+        if not self._prepared:
+            return self.U[:self.nu].copy(), BAD_ARGUMENT
+        u, status = self._u_prep.copy(), self._prep_status
+        if not np.all(np.isfinite(x)):
+            return u, status | NONFINITE_INPUT
+        if not self._gain_valid:
+            return u, status
+        K0 = self._factor[2][0]
+        nx = self.nx
+        for j in range(self.nu):
+            lo, hi = self.lo[j] + self.margin, self.hi[j] - self.margin
+            v = 0.0
+            for i in range(nx):
+                v += K0[j * nx + i] * (x[i] - self._x_hat[i])
+            v = self._u_prep[j] + v
+            if not math.isfinite(v):
+                v = self._u_prep[j]
+            if v < lo or v > hi:
+                v = lo if v < lo else hi
+                status |= CLIPPED
+            u[j] = v
+        return u, status
 
     def _measure_constraints(self, x, P, dtau) -> int:
         hard, soft = self._violation(self.U, x, P, dtau, self.params, self.weights)
