@@ -708,7 +708,8 @@ def cmd_bench(args) -> int:
                             configs[0][2], root, family.name)
         settings = RunSettings.from_scenario(gen.problem, gen.scenario, args.duration)
         report["peers"] = []
-        for r in (r for r in report["results"] if r["N"] == args.peer_horizon):
+        for r in (r for r in report["results"]  # the split's feedback: in acados' table
+                  if r["N"] == args.peer_horizon and not r["split"]):
             g = generated_for(gen.problem, args.scenario, r["preset"], root, family.name,
                               single_precision=args.float)
             mse = tracking_mse(g.problem, run_c(g, settings, root))

@@ -37,10 +37,15 @@ def _load(name):
     ("falcon_cgmres", "sine", {"plant": {"Mu": 1.3 * 283.6, "Mv": 1.3 * 593.2},
                                "disturbance": {"w_u": 20.0, "w_v": 20.0}}),
     ("cartpole", "sine-release", {}),
+    # the reference supplied at run time: set for t_k before prepare
+    ("unicycle_cgmres", "eight", {"runtime": True}),
 ])
 def test_split_update_matches_python_and_tracks_like_the_exact_nmpc(build_root, example,
                                                                     scenario, overrides):
-    report = verify(_load(example), scenario, root=build_root, split=True, oracle="barrier",
+    problem = _load(example)
+    if overrides.get("runtime"):
+        problem = problem.replace(reference_mode="runtime")
+    report = verify(problem, scenario, root=build_root, split=True, oracle="barrier",
                     plant_overrides=overrides.get("plant"),
                     disturbance=overrides.get("disturbance"))
     assert report["passed"], report["failures"]

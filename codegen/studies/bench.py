@@ -179,7 +179,7 @@ def run(problem, configs: list[tuple[str, str, str | None, dict]], horizons: lis
                 gen.options))
             if split:  # the feedback evaluates no model function
                 floor_fn, evals = None, 0
-            row = {"solver": label, "preset": gen.preset, "N": N,
+            row = {"solver": label, "preset": gen.preset, "N": N, "split": split,
                    "scenario": gen.scenario.name, "updates": int(us.size),
                    "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
                    "min_us": float(us.min()), "max_us": float(us.max()), "residual_us": base,
