@@ -624,7 +624,7 @@ def _verify_float(problem, family, args) -> int:
                                   {"controller": args.controller} if args.controller else None,
                                   plant_overrides=dict(args.plant_param),
                                   disturbance=dict(args.disturbance),
-                                  oracle=args.bounds if args.oracle else None, split=args.split)
+                                  oracle=args.bounds if args.oracle else None)
     if args.plot:
         from .check.plot import plot_runs
         plot_runs(problem, report["_runs"], args.plot,

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import FALCON, ROOT, cli
+from conftest import FALCON, ROOT, UNICYCLE, cli
 
 
 def test_build_run_prints_metrics_and_writes_plot(tmp_path, build_root):
@@ -119,3 +119,20 @@ def test_help_states_the_real_defaults():
 def test_options_a_command_does_not_take_are_refused(args):
     proc = cli(*args, check=False)
     assert proc.returncode == 2 and "unrecognized arguments" in proc.stderr
+
+
+def test_verify_split_and_float_flags(build_root):
+    """verify --split: both closed loops through prepare/feedback (no replay); refused with
+    --float and with a preset that has no split; verify --float still runs."""
+    proc = cli("verify", UNICYCLE, "--split", "--duration", "2", "--json",
+               build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["passed"] and report["max_rel_step_dev"] is None
+    assert report["max_rel_state_dev"] <= 1e-8 and report["closed_loop_checked"]
+    proc = cli("verify", UNICYCLE, "--split", "--float", build_root=build_root, check=False)
+    assert proc.returncode == 2 and "--split: not with --float" in proc.stderr
+    proc = cli("verify", UNICYCLE, "--split", "--preset", "robust", build_root=build_root,
+               check=False)
+    assert proc.returncode == 1 and "split_update: only for step = gauss_newton" in proc.stderr
+    proc = cli("verify", UNICYCLE, "--float", "--duration", "2", build_root=build_root)
+    assert "PASSED" in proc.stdout
