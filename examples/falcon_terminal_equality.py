@@ -16,6 +16,11 @@ def make_constrained(name="falcon_terminal_equality", horizon=10):
                   name="terminal_position", stage="terminal", scale=0.05, barrier=1.0)
     ocp.constrain(x[4], lower=0.0, upper=0.0, name="no_sway", soft=1e3)
     ocp.solver_options["residual_bound"] = 1e6
+    # six Newton steps per update, not the constrained default's four: with four the plans
+    # stop short of the optimum (median suboptimality 5 % on the circle, Y MSE 2.0x the exact
+    # NMPC's); five leave the circle's Y at 1.37x, six track all three scenarios within 1.0x
+    # (docs/constraints.md)
+    ocp.solver_options["gn_iterations"] = 6
     return ocp
 
 
