@@ -145,3 +145,37 @@ def test_split_update_compiles_warning_free_and_survives_the_random_driver(falco
     for seed in (3, 4):
         counts = h.fuzz(seed, 1500, tmp_path)
         assert counts["violations"] == 0 and counts["updates"] > 1000
+
+
+def test_split_update_through_the_python_binding_and_the_sample_counter(falcon, build_root):
+    """The generated library's prepare/feedback called from Python (codegen.check.binding)
+    agree with the reference; prepare_tick after init_tick gives the same inputs as prepare
+    with the times those ticks stand for; a tick workspace refuses prepare, and a tick not
+    after the previous one is BAD_TIME."""
+    from codegen.check.binding import Status, load_controller
+    from codegen.derive import OcpFunctions
+    gen = generated_for(falcon, "circle", None, build_root, split_update=True)
+    family = solver_family("cgmres")
+    py = family.controller(falcon, family.options_for(falcon, split_update=True),
+                           OcpFunctions(falcon), falcon.scenario("circle"))
+    real, ticks = (load_controller(gen.path, build_dir=build_root) for _ in range(2))
+    dt = falcon.sample_time
+    x = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    u_py, _ = py.init(0.0, x)
+    u_c, _ = real.init(0.0, x)
+    u_t, _ = ticks.init_tick(7, x)
+    assert np.array_equal(u_c, u_t) and np.allclose(u_c, u_py, rtol=1e-10, atol=1e-10)
+    for k in range(1, 6):
+        assert py.prepare(k * dt, x, u_py) & ~CLIPPED == 0
+        assert real.prepare(k * dt, x, u_c) & ~Status.CLIPPED == Status(0)
+        assert ticks.prepare_tick(7 + k, x, u_t) & ~Status.CLIPPED == Status(0)
+        x = py._x_hat + np.array([0.01, -0.01, 0.002, 0.003, 0.0, 0.001])  # a measurement off
+        u_py, _ = py.feedback(x)  # the prediction
+        u_c, _ = real.feedback(x)
+        u_t, _ = ticks.feedback(x)
+        assert np.allclose(u_c, u_py, rtol=1e-10, atol=1e-10), (k, u_c, u_py)
+        assert np.allclose(u_t, u_c, rtol=1e-12, atol=1e-12), (k, u_t, u_c)
+    assert ticks.prepare_tick(12, x, u_t) & Status.BAD_TIME  # not after tick 12
+    assert ticks.prepare(10.0, x, u_t) & Status.BAD_ARGUMENT  # the workspace counts ticks
+    assert ticks.feedback(x)[1] & Status.BAD_ARGUMENT
+    assert real.prepare_tick(9, x, u_c) & Status.BAD_ARGUMENT  # and this one times

@@ -39,6 +39,9 @@ _SIGNATURES = {
     "update": ("status", ["ws", "real", ("in", "NX"), ("out", "NU")]),
     "init_tick": ("status", ["ws", "tick", ("in", "NX"), ("out", "NU")]),
     "update_tick": ("status", ["ws", "tick", ("in", "NX"), ("out", "NU")]),
+    "prepare": ("status", ["ws", "real", ("in", "NX"), ("in", "NU")]),
+    "prepare_tick": ("status", ["ws", "tick", ("in", "NX"), ("in", "NU")]),
+    "feedback": ("status", ["ws", ("in", "NX"), ("out", "NU")]),
     "set_parameter": ("status", ["ws", "int", "real"]),
     "set_weight": ("status", ["ws", "int", "real"]),
     "set_reference": ("status", ["ws", ("in", "REF"), ("in", "REF")]),
@@ -176,6 +179,8 @@ class Controller:
                 c_args.append(arr.ctypes.data_as(ctypes.POINTER(self._real)))
             elif kind == "real":
                 c_args.append(self._real_in(next(it), label))
+            elif kind == "tick":
+                c_args.append(self._tick_in(next(it)))
             elif kind in ("int", "status"):
                 value = next(it)
                 if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
@@ -211,6 +216,19 @@ class Controller:
 
     def update_tick(self, tick, x):
         return self._step("update_tick", self._tick_in(tick), x)
+
+    def prepare(self, t_next, x, u) -> Status:
+        """The split update's preparation for the sample at t_next from the last sample's
+        state and input (solver option split_update)."""
+        return Status(self._call("prepare", t_next, x, u, names=("t_next", "x", "u"))[0])
+
+    def prepare_tick(self, tick, x, u) -> Status:
+        return Status(self._call("prepare_tick", tick, x, u, names=("tick", "x", "u"))[0])
+
+    def feedback(self, x):
+        """The split update's input at the measured state x: (u, status)."""
+        status, (u,) = self._call("feedback", x, names=("x",))
+        return u.astype(np.float64), Status(status)
 
     def _tick_in(self, tick) -> int:
         if isinstance(tick, (bool, np.bool_)) or not isinstance(tick, (int, np.integer)):
