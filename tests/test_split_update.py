@@ -16,7 +16,6 @@ from codegen.check.harness import build_harness
 from codegen.check.verify import generated_for, verify
 from codegen.errors import ProblemError
 from codegen.solvers import get as solver_family
-from codegen.solvers.cgmres.reference import SplitUpdate
 from codegen.status import (BAD_ARGUMENT, CLIPPED, DIVERGED, NONFINITE_INPUT, NOT_INITIALIZED,
                             RECOVERED)
 

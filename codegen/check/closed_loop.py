@@ -165,6 +165,31 @@ class Plant:
         return x
 
 
+class SplitUpdate:
+    """A controller with a split update (prepare/feedback: the C/GMRES family's option
+    split_update) driven as init/update, as the harness's `split` mode drives the C: at every
+    sample after init, prepare from the previous sample's measured state and applied input,
+    then feedback at the new measurement."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self._last = None
+
+    def init(self, t0: float, x0):
+        u, status = self.controller.init(t0, x0)
+        self._last = (np.array(x0, dtype=float), u.copy())
+        return u, status
+
+    def update(self, t: float, x):
+        self.controller.prepare(t, *self._last)
+        u, status = self.controller.feedback(x)
+        self._last = (np.array(x, dtype=float), u.copy())
+        return u, status
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+
 def simulate(problem: Problem, controller, settings: RunSettings, ocp: OcpFunctions | None = None,
              progress=None, record_solution: bool = False) -> Trajectory:
     """Run `controller` (init(t, x) / update(t, x) -> (u, status)) against the plant; with

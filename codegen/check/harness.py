@@ -81,7 +81,7 @@ class Harness:
                     record_solution: bool = False, split: bool = False) -> Trajectory:
         """The C closed loop; with record_solution, also the input sequence U of every sample
         (Trajectory.solution holds U, then zeros in place of Udot); with split, through the
-        split update (prepare, then feedback: the Python reference's SplitUpdate)."""
+        split update (prepare, then feedback: as closed_loop.SplitUpdate drives the reference)."""
         pr = self.generated.problem
         out = work / "closed_loop.csv"
         extra = {}

@@ -152,16 +152,14 @@ class OracleNLP:
 def hard_constraints(problem: Problem, xs, blocks, th):
     """The hard general constraints over a horizon of predicted states xs (x_0..x_N) and
     inputs, as (G, lower, upper) for IPOPT."""
-    from ..derive.constraints import stage_indices
+    from ..derive.constraints import along
     us, ps = blocks
     G, lo, hi = [], [], []
     for c in problem.general_constraints:
         if c.soft is not None:
             continue
-        g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
-                        [c.expr])
-        for i, j in stage_indices(c, len(us)):
-            G.append(g(xs[i], us[j], ps[i], th))
+        for _, g in along(problem, c, xs, us, ps, th):
+            G.append(g)
             lo += list(c.lower)
             hi += list(c.upper)
     return ca.vertcat(*G), np.array(lo, dtype=float), np.array(hi, dtype=float)

@@ -19,7 +19,7 @@ from ..paths import exclusive
 from ..problem import Problem
 from ..status import DIVERGED, NOT_INITIALIZED, STATUS_NAMES
 from . import harness
-from .closed_loop import RunSettings, Trajectory, simulate
+from .closed_loop import RunSettings, SplitUpdate, Trajectory, simulate
 from .metrics import max_rel_dev, tracking_mse
 
 DEFAULT_TOLERANCE = 1e-8
@@ -146,10 +146,7 @@ def verify(problem: Problem, scenario: str | None = None, preset: str | None = N
                                          plant_overrides=plant_overrides,
                                          disturbance=disturbance)
     def controller():
-        if not split:
-            return generated.controller()
-        from ..solvers.cgmres.reference import SplitUpdate
-        return SplitUpdate(generated.controller())
+        return SplitUpdate(generated.controller()) if split else generated.controller()
 
     py = simulate(pr, controller(), settings, generated.ocp, progress=progress,
                   record_solution=not split)

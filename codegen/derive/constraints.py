@@ -121,6 +121,14 @@ def stage_indices(c: Constraint, N: int):
     return [(i, min(i, N - 1)) for i in stages]
 
 
+def along(problem: Problem, c: Constraint, xs, us, ps, th) -> list:
+    """[(stage, g)]: the value g of c's expression on every stage it holds on, along the
+    predicted states xs (x_0..x_N), the stage inputs us and the stage references ps."""
+    g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
+                    [c.expr])
+    return [(i, g(xs[i], us[j], ps[i], th)) for i, j in stage_indices(c, len(us))]
+
+
 def of_stage(problem: Problem, stage: str) -> list[Constraint]:
     return [c for c in problem.general_constraints if c.stage == stage]
 

@@ -248,10 +248,9 @@ class OcpFunctions:
         xs = self.forward_states(U, x0, P, dtau, th)
         worst = {True: ca.SX(0), False: ca.SX(0)}
         for c in pr.general_constraints:
-            g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
-            for i, j in constraints.stage_indices(c, self.N):
-                v = constraints.violation(c, g(xs[i], us[j], ps[i], th))
-                worst[c.soft is None] = ca.fmax(worst[c.soft is None], v)
+            for _, g in constraints.along(pr, c, xs, us, ps, th):
+                worst[c.soft is None] = ca.fmax(worst[c.soft is None],
+                                                constraints.violation(c, g))
         return ca.Function(f"{pr.name}_violation", [U, x0, P, dtau, th, w],
                            [worst[True], worst[False]],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["hard", "soft"],
@@ -272,10 +271,9 @@ class OcpFunctions:
         xs = self.forward_states(U, x0, P, dtau, th)
         J = ca.SX(0)
         for c in hard:
-            g = ca.Function("g", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym], [c.expr])
             weight = 1 if c.stage == "terminal" else dtau  # J = g(x_N) + sum dtau l_i
-            for i, j in constraints.stage_indices(c, self.N):
-                J += weight * constraints.boundary_pull(c, g(xs[i], us[j], ps[i], th))
+            for _, g in constraints.along(pr, c, xs, us, ps, th):
+                J += weight * constraints.boundary_pull(c, g)
         return ca.Function(f"{pr.name}_constraint_pull", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.gradient(J, U) / dtau)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["F"], {"cse": True})

@@ -51,30 +51,6 @@ NO_GAIN = (NONFINITE_INPUT | DIVERGED | BAD_TIME | NOT_INITIALIZED | NO_REFERENC
            | RECOVERED | FALLBACK)
 
 
-class SplitUpdate:
-    """A controller driven through its split update (the harness's `split` mode): at every
-    sample after init, prepare from the previous sample's measured state and applied input,
-    then feedback at the new measurement."""
-
-    def __init__(self, controller: "CGMRESController"):
-        self.controller = controller
-        self._last = None
-
-    def init(self, t0: float, x0):
-        u, status = self.controller.init(t0, x0)
-        self._last = (np.array(x0, dtype=float), u.copy())
-        return u, status
-
-    def update(self, t: float, x):
-        self.controller.prepare(t, *self._last)
-        u, status = self.controller.feedback(x)
-        self._last = (np.array(x, dtype=float), u.copy())
-        return u, status
-
-    def __getattr__(self, name):
-        return getattr(self.controller, name)
-
-
 class CGMRESController:
     """Python reference of the generated C solver (same algorithm, same operation order)."""
 
