@@ -193,3 +193,31 @@ def test_evaluator_returns_casadis_numbers_to_the_bit(falcon):
         Evaluator(ocp.plant)(np.zeros(6), np.zeros(5), np.zeros(9), np.zeros(3))
     with pytest.raises(TypeError, match="4 arguments expected"):
         Evaluator(ocp.plant)(np.zeros(6))
+
+
+@pytest.mark.parametrize("name", ["falcon", "unicycle_problem"])
+def test_barrier_log_products_equal_the_sum_of_logs(name, request):
+    """The default's barrier sum (one log of the product of barrier_chunk distance factors)
+    is the sum of one log per factor to rounding, inside the box and at the margin the
+    chunk is sized for (where the product is farthest from 1)."""
+    from dataclasses import replace
+
+    from codegen.solvers.cgmres.options import PRESETS
+    from codegen.solvers.cgmres.reference import CGMRESController
+    problem = request.getfixturevalue(name)
+    options = PRESETS["gauss-newton"]
+    assert options.barrier_log_products
+    ocp = OcpFunctions(problem)
+    reference = ocp.reference(problem.scenario(None), "ref")
+    products = CGMRESController(problem, options, ocp, reference)
+    logs = CGMRESController(problem, replace(options, barrier_log_products=False), ocp,
+                            reference)
+    assert products.barrier_chunk > 1 and logs.barrier_chunk == 1
+    lo, hi, margin = products.lo, products.hi, options.margin
+    rng = np.random.default_rng(7)
+    for case in range(20):
+        share = rng.uniform(0.0, 1.0, lo.size) if case % 2 else rng.choice([0.0, 1.0], lo.size)
+        U = lo + margin + share * (hi - lo - 2.0 * margin)
+        a = products.barrier_cost(U, None, None, 0.1, 1.0, J=0.0)
+        b = logs.barrier_cost(U, None, None, 0.1, 1.0, J=0.0)
+        assert math.isfinite(a) and a == pytest.approx(b, rel=1e-12, abs=1e-12)

@@ -78,7 +78,7 @@ class CgmresFamily(SolverFamily):
                         out.append(("gauss-newton", diff))
         # the chord variants (gauss-newton-chord's options): cheaper, lose the hardest starts
         # of some vehicles (docs/vehicles_chord.md)
-        chord = {"reuse_factorization": True, "barrier_log_products": True}
+        chord = {"reuse_factorization": True}
         for hessian in ("gauss_newton", "exact"):
             for gn in (2, 3):
                 for ls in (0, 1):

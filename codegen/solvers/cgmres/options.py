@@ -154,17 +154,17 @@ PRESETS = {
                             recovery="reinit"),
     # The plan shifted by one sample, then two Newton steps on the condensed primal-dual
     # system with the Hamiltonian's Hessian convexified, each solved exactly by a Riccati
-    # sweep and tried at 1 and 1/2 (docs/cgmres.md, docs/vehicles.md).
+    # sweep and tried at 1 and 1/2 (docs/cgmres.md, docs/vehicles.md); the barrier sum by
+    # logs of products of distance factors (the same tracking, 6 % fewer instructions:
+    # docs/firmware.md).
     "gauss-newton": CGMRESOptions(step="gauss_newton", formulation="primal_dual",
                                   recovery="reinit", residual_bound=0.0, gn_iterations=2,
-                                  hessian="exact", line_search=1),
+                                  hessian="exact", line_search=1, barrier_log_products=True),
 }
-# gauss-newton with its second Newton step a chord step on the first's Riccati factorization
-# and the barrier sum's logs taken of products of distance factors: about 28 % fewer
-# instructions per update (docs/benchmarks.md); not the default: it loses 12 of the 110 cases
-# of the vehicles table (docs/vehicles_chord.md) where the default loses 1.
-PRESETS["gauss-newton-chord"] = replace(PRESETS["gauss-newton"], reuse_factorization=True,
-                                        barrier_log_products=True)
+# gauss-newton with its second Newton step a chord step on the first's Riccati factorization:
+# about 23 % fewer instructions per update (docs/benchmarks.md); not the default: it loses 12
+# of the 110 cases of the vehicles table (docs/vehicles_chord.md) where the default loses 1.
+PRESETS["gauss-newton-chord"] = replace(PRESETS["gauss-newton"], reuse_factorization=True)
 DEFAULT_PRESET = "gauss-newton"
 
 # Variants compared by `nmpc-codegen report variants` (docs/robust_cgmres.md): name ->
