@@ -667,7 +667,7 @@ def _ints(text: str, option: str) -> list[int]:
 
 
 def _command_line(kind: str, args) -> str:
-    if sys.argv[0].endswith("nmpc-codegen"):
+    if Path(sys.argv[0]).name in ("nmpc-codegen", "cli.py"):  # the script, or python -m
         return "nmpc-codegen " + " ".join(sys.argv[1:])
     return f"nmpc-codegen {kind} {args.problem}"
 
