@@ -46,10 +46,12 @@ def dynamics(p, x, F, Q_dot):
             (Q_dot + exchange) / (p["m_k"] * p["Cp_k"])]
 
 
-def make_problem(name="cstr", horizon=20):
+def make_problem(name="cstr", horizon=20, feed_unit=1.0):
+    """feed_unit: the unit of the declared feed input in 1/h (the same OCP in other units)."""
     ocp = Problem(name, sample_time=0.005, horizon=horizon, discretization="rk4")
     x = ocp.states(["C_a", "C_b", "T_R", "T_K"], scale=[0.1, 0.1, 5.0, 5.0])
-    F = ocp.input("F", lower=5.0, upper=100.0, initial=20.0)
+    F = feed_unit * ocp.input("F", lower=5.0 / feed_unit, upper=100.0 / feed_unit,
+                              initial=20.0 / feed_unit)
     Q_dot = ocp.input("Q_dot", lower=-8500.0, upper=0.0, initial=-2000.0)
     prm = {k: ocp.parameter(k, v) for k, v in KLATT_ENGELL_1998.items()}
     Q = ocp.weight("Q", [100.0])

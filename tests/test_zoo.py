@@ -35,3 +35,46 @@ def test_zoo_vehicle_matches_python_and_tracks_like_the_oracle(vehicle, preset, 
     for output, mse in report["mse"].items():
         assert mse <= 1.25 * report["oracle_mse"][output] + 1e-9, (output, mse,
                                                                    report["oracle_mse"])
+
+
+def test_gauss_newton_curvature_does_not_depend_on_the_units_of_an_input():
+    """The Gauss-Newton step is invariant to a change of units of an input (the feed of the
+    reactor in 1/h or in 0.01/h: the same closed loop), which is why it tracks the reactor
+    whatever its units; the default's Gershgorin shift of the exact Hessian is not (its
+    cross terms enter the diagonal in the units of the variables: docs/cgmres.md)."""
+    from dataclasses import replace
+
+    import cstr
+    import numpy as np
+
+    from codegen.check.closed_loop import RunSettings, simulate
+    from codegen.derive import OcpFunctions
+    from codegen.solvers import get
+    from codegen.solvers.cgmres.options import PRESETS
+    options = replace(PRESETS["gauss-newton"], hessian="gauss_newton")
+    feeds = []
+    for unit in (1.0, 0.01):
+        problem = cstr.make_problem(feed_unit=unit)
+        ocp = OcpFunctions(problem)
+        scenario = replace(problem.scenario("setpoint"), duration=0.1)
+        controller = get("cgmres").controller(problem, options, ocp, scenario)
+        run = simulate(problem, controller, RunSettings.from_scenario(problem, scenario), ocp)
+        feeds.append((np.asarray(run.u)[:, 0] * unit, np.asarray(run.x)))
+    (u1, x1), (u2, x2) = feeds
+    assert np.max(np.abs(u1 - u2)) <= 1e-8 * np.max(np.abs(u1))
+    assert np.max(np.abs(x1 - x2)) <= 1e-9 * np.max(np.abs(x1))
+
+
+@pytest.mark.slow
+def test_reactor_with_the_settings_tune_chose_tracks_like_the_oracle(build_root):
+    """The reactor the default loses (docs/vehicles.md) with what `tune` chose for it
+    (docs/tuned/cstr.json): C against Python, the cold start (inputs at their bounds) tracked
+    within 1.25x of the exact NMPC."""
+    tuned = EXAMPLES.parent / "docs" / "tuned" / "cstr.json"
+    proc = cli("verify", EXAMPLES / "cstr.py", "--scenario", "cold-start", "--duration", 0.1,
+               "--oracle", "--json", "--settings", tuned, build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["passed"], report["failures"]
+    assert report["tracked"] and report["max_rel_step_dev"] <= report["tolerance"]
+    assert all(d > 0 for d in report["min_bound_distance"].values())
+    assert report["mse"]["C_b"] <= 1.25 * report["oracle_mse"]["C_b"] + 1e-9, report
