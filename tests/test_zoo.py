@@ -68,10 +68,11 @@ def test_gauss_newton_curvature_does_not_depend_on_the_units_of_an_input():
 @pytest.mark.slow
 def test_reactor_with_the_settings_tune_chose_tracks_like_the_oracle(build_root):
     """The reactor the default loses (docs/vehicles.md) with what `tune` chose for it
-    (docs/tuned/cstr.json): C against Python, the cold start (inputs at their bounds) tracked
+    (docs/tuned/cstr.json): C against Python, the set point under the plant mismatch tracked
     within 1.25x of the exact NMPC."""
     tuned = EXAMPLES.parent / "docs" / "tuned" / "cstr.json"
-    proc = cli("verify", EXAMPLES / "cstr.py", "--scenario", "cold-start", "--duration", 0.1,
+    proc = cli("verify", EXAMPLES / "cstr.py", "--scenario", "setpoint-mismatch", "--duration",
+               0.1,
                "--oracle", "--json", "--settings", tuned, build_root=build_root)
     report = json.loads(proc.stdout)
     assert report["passed"], report["failures"]
