@@ -67,6 +67,14 @@ class OcpFunctions:
         return ca.substitute(pr.dynamics, pr.dist_sym, ca.DM.zeros(pr.ndist, 1))
 
     @cached_property
+    def _model(self) -> ca.Function:
+        """f(x, u, p, params): the controller's model as a function (what the discretizations
+        evaluate)."""
+        pr = self.problem
+        return ca.Function("f", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym],
+                           [self._f_nominal])
+
+    @cached_property
     def plant(self) -> ca.Function:
         """xdot = f(x, u, params, disturbance) for the simulated plant."""
         pr = self.problem
@@ -81,7 +89,7 @@ class OcpFunctions:
         pr = self.problem
         x, u, p, th = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym
         dtau = ca.SX.sym("dtau")
-        f = ca.Function("f", [x, u, p, th], [self._f_nominal])
+        f = self._model
         phi = f(x, u, p, th) if pr.discretization == "euler" else \
             rk4_slope(f, x, u, p, th, dtau)
         return ca.Function("Phi", [x, u, p, dtau, th], [ca.densify(phi)],
@@ -287,9 +295,8 @@ class OcpFunctions:
         pr = self.problem
         h = ca.SX.sym("h")
         x, u, p, th = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym
-        f = ca.Function("f", [x, u, p, th], [self._f_nominal])
         return ca.Function(f"{pr.name}_sample_prediction", [x, u, p, h, th],
-                           [ca.densify(x + h * rk4_slope(f, x, u, p, th, h))],
+                           [ca.densify(x + h * rk4_slope(self._model, x, u, p, th, h))],
                            ["x", "u", "p", "h", "params"], ["x_next"], {"cse": True})
 
     @cached_property

@@ -684,9 +684,8 @@ class CGMRESController:
         status = OK
         if not self.initialized:
             status = NOT_INITIALIZED
-        elif not np.all(np.isfinite(x)) or not self._settings_finite():
-            status = NONFINITE_INPUT
-        elif not math.isfinite(t_next) or not np.all(np.isfinite(u)):
+        elif not (np.all(np.isfinite(x)) and self._settings_finite() and math.isfinite(t_next)
+                  and np.all(np.isfinite(u))):
             status = NONFINITE_INPUT
         elif not t_next - self.t_prev > 0.0:
             status = BAD_TIME
