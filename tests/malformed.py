@@ -184,6 +184,12 @@ def _constrained(expr=lambda o: o.x_sym[1], **kw):
     return run
 
 
+def _equality_preset():
+    ocp = tiny()
+    ocp.constrain(ocp.u_sym[0] + ocp.x_sym[1], 0.0, 0.0, name="tie")
+    prepare(ocp, preset="robust")
+
+
 def _stagewise_constrained():
     ocp = tiny()
     ocp.constrain(ocp.x_sym[1], upper=1.0, name="speed")
@@ -455,9 +461,29 @@ CASES = [
      ["constraint 'end'", "not inputs"]),
     ("constraint-stage", "an unknown constraint stage",
      _constrained(upper=1.0, stage="last", name="end"), ["constraint 'end'", "'last'"]),
-    ("constraint-hard-equality", "a hard equality (the shooting step has no multiplier)",
-     _constrained(expr=lambda o: o.x_sym[0] - o.ref_sym[0], lower=0.0, upper=0.0,
-                  name="match"), ["constraint 'match'", "equality", "soft with a weight"]),
+    ("constraint-hard-equality-degree", "a hard equality on a position the input moves only "
+     "in two steps", _constrained(expr=lambda o: o.x_sym[0], lower=0.0, upper=0.0,
+                                  name="hold"),
+     ["constraint 'hold'", "relative degree above one", "soft with a weight"]),
+    ("constraint-hard-equality-reference", "a hard equality on states that uses a reference",
+     _constrained(expr=lambda o: o.x_sym[1] - o.ref_sym[1], lower=0.0, upper=0.0,
+                  name="match"), ["constraint 'match'", "may not use references",
+                                  "soft with a weight"]),
+    ("constraint-hard-equality-terminal", "a hard terminal equality",
+     _constrained(expr=lambda o: o.x_sym[1], lower=0.0, upper=0.0, stage="terminal",
+                  name="stop"), ["constraint 'stop'", "terminal equality", "soft with a weight"]),
+    ("constraint-hard-equality-rows", "more hard equality rows than inputs",
+     _constrained(expr=lambda o: ca.vertcat(o.x_sym[1], o.x_sym[1] + o.x_sym[0]), lower=0.0,
+                  upper=0.0, name="two"), ["constraints 'two'", "2 rows", "1 inputs"]),
+    ("constraint-hard-equality-split", "a hard equality with entries on states and on inputs",
+     _constrained(expr=lambda o: ca.vertcat(o.x_sym[1], o.u_sym[0]), lower=0.0, upper=0.0,
+                  name="split"), ["constraint 'split'", "states alone", "of their own"]),
+    ("constraint-hard-equality-mixed", "a hard constraint with equality and inequality entries",
+     _constrained(expr=lambda o: ca.vertcat(o.u_sym[0], o.x_sym[1]), lower=[0.0, -1.0],
+                  upper=[0.0, 1.0], name="both"),
+     ["constraint 'both'", "equality and inequality entries"]),
+    ("constraint-hard-equality-preset", "a hard equality with a continuation preset",
+     lambda: _equality_preset(), ["constraint 'tie'", "Riccati sweep", "soft with a weight"]),
     ("constraint-infeasible-start", "a hard constraint every input violates at the start",
      _constrained(expr=lambda o: o.x_sym[0], lower=0.5, name="ahead"),
      ["constraint 'ahead'", "violated at the start", "every input"]),

@@ -261,13 +261,6 @@ def test_oracle_exact_mode_holds_hard_constraints_exactly():
     assert sample_violations(pr, run) == pytest.approx([0.0, 0.03])
 
 
-def test_hard_equality_is_refused_with_the_way_out():
-    pr = cart(first=False, terminal=False, soft_floor=False)
-    pr.constrain(pr.x_sym[0] - pr.ref_sym[0], 0.0, 0.0, name="match")
-    with pytest.raises(ProblemError, match=r"constraint 'match'.*equality.*soft with a weight"):
-        generate(pr, "/tmp/never-written", solver="cgmres")
-
-
 @pytest.mark.parametrize("kwargs,message", [
     ({"lower": 1.0, "upper": 0.0}, "lower bound 1.0 above upper bound 0.0"),
     ({"lower": -math.inf, "upper": math.inf}, "no finite bound"),

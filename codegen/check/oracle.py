@@ -6,8 +6,9 @@ Input bounds either as the solver's barrier (bounds="barrier": -gamma [log(u - l
 log(hi - u)] in the stage cost, gamma at the solver's final value, so the optimum is the one
 the solver tracks) or as hard bounds (bounds="hard": the problem without the barrier). The
 general constraints likewise: in barrier mode the hard ones as the solver's relaxed barrier
-(derive/constraints.py), in hard mode as IPOPT constraints; soft ones in both as the
-solver's penalty (the same OCP)."""
+(derive/constraints.py), in hard mode as IPOPT constraints; hard equalities in both as IPOPT
+constraints (the solver keeps them exactly too); soft ones in both as the solver's penalty
+(the same OCP)."""
 
 from __future__ import annotations
 
@@ -72,16 +73,21 @@ class OracleNLP:
                     barrier -= gamma * ca.log(hi[j] - U[j])
         params = ca.vertcat(x0, P, dtau, th, w)
         exact = bounds == "hard" and any(c.soft is None for c in problem.general_constraints)
-        if exact:  # the hard constraints as constraints, not as the solver's barrier
-            ocp = OcpFunctions(problem, hard_terms=False)
+        # hard equalities are IPOPT constraints in both modes (the solver has no barrier of
+        # them), and its cost is the plain one (not the line search's L1 merit)
+        equalities = any(c.is_hard_equality for c in problem.general_constraints)
+        if exact or equalities:
+            ocp = OcpFunctions(problem, hard_terms=not exact, merit=False)
+        which = None if exact else "equalities"
         if formulation == "single":
             J = ocp.cost(U, x0, P, dtau, th, w) + dtau * barrier
             nlp = {"x": U, "p": params, "f": J}
             self._lbx, self._ubx = lo, hi
             self._lbg = self._ubg = np.zeros(0)
-            if exact:
+            if exact or equalities:
                 G, self._lbg, self._ubg = hard_constraints(
-                    problem, ocp.forward_states(U, x0, P, dtau, th), ocp.blocks(U, P), th)
+                    problem, ocp.forward_states(U, x0, P, dtau, th), ocp.blocks(U, P), th,
+                    which)
                 nlp["g"] = G
         else:
             X = ca.SX.sym("X", nx * N)
@@ -97,8 +103,8 @@ class OracleNLP:
                 J += dtau * ocp.stage(i)[1](xs[i], us[i], ps[i], th, w)
             J += term(xs[N], ps[N], th, w) + dtau * barrier
             self._lbg = self._ubg = np.zeros(nx * N)
-            if exact:
-                G, lbg, ubg = hard_constraints(problem, xs, (us, ps), th)
+            if exact or equalities:
+                G, lbg, ubg = hard_constraints(problem, xs, (us, ps), th, which)
                 g.append(G)
                 self._lbg = np.concatenate([self._lbg, lbg])
                 self._ubg = np.concatenate([self._ubg, ubg])
@@ -149,14 +155,14 @@ class OracleNLP:
                         int(stats.get("iter_count", -1)), seconds, str(stats["return_status"]))
 
 
-def hard_constraints(problem: Problem, xs, blocks, th):
-    """The hard general constraints over a horizon of predicted states xs (x_0..x_N) and
-    inputs, as (G, lower, upper) for IPOPT."""
+def hard_constraints(problem: Problem, xs, blocks, th, which: str | None = None):
+    """The hard general constraints (which="equalities": the hard equalities only) over a
+    horizon of predicted states xs (x_0..x_N) and inputs, as (G, lower, upper) for IPOPT."""
     from ..derive.constraints import along
     us, ps = blocks
     G, lo, hi = [], [], []
     for c in problem.general_constraints:
-        if c.soft is not None:
+        if c.soft is not None or (which == "equalities" and not c.is_hard_equality):
             continue
         for _, g in along(problem, c, xs, us, ps, th):
             G.append(g)
@@ -170,18 +176,26 @@ def sample_violations(problem: Problem, run, soft: bool = False) -> np.ndarray:
     path and first-stage constraints at the sample's state and applied input (0 where every
     one holds). Terminal constraints hold on the predictions: the solvers report those.
     soft: the soft constraints instead of the hard ones."""
-    from ..derive.constraints import violation
+    from ..derive.constraints import on_states_only, violation
     hard = [c for c in problem.general_constraints
             if (c.soft is not None) == soft and c.stage != "terminal"]
-    if not hard:
-        return np.zeros(len(run.t))
-    v = ca.SX(0)
-    for c in hard:
-        v = ca.fmax(v, violation(c, c.expr))
-    f = ca.Function("v", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
-                    [v]).map(len(run.t))
+    out = np.zeros(len(run.t))
+    # a hard equality on states holds from x_1 on (the start is given, not decided)
+    def later(c):
+        return c.is_hard_equality and on_states_only(problem, c)
     params = np.tile(problem.default_parameters()[:, None], len(run.t))
-    return np.array(f(run.x.T, run.u.T, run.ref.T, params)).ravel()
+    for group, first in (([c for c in hard if not later(c)], 0),
+                         ([c for c in hard if later(c)], 1)):
+        if not group:
+            continue
+        v = ca.SX(0)
+        for c in group:
+            v = ca.fmax(v, violation(c, c.expr))
+        f = ca.Function("v", [problem.x_sym, problem.u_sym, problem.ref_sym,
+                              problem.param_sym], [v]).map(len(run.t))
+        values = np.array(f(run.x.T, run.u.T, run.ref.T, params)).ravel()
+        out[first:] = np.maximum(out[first:], values[first:])
+    return out
 
 
 def constraint_violation(problem: Problem, run) -> float:

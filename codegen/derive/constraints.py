@@ -22,7 +22,11 @@ For each finite side of each entry, with the margin z = (upper - g) / scale or
           eliminated in closed form (min_s weight s^2 subject to g - s <= upper); a violation
           v costs weight * v^2 per second of the horizon, in the units of the stage cost.
 
-An equality (lower == upper) is soft only: weight * (g - value)^2.
+A soft equality (lower == upper) costs weight * (g - value)^2. A hard equality is no cost
+term: the Riccati sweep of the Gauss-Newton step solves each stage's linearized equality
+rows for the stage's inputs (ocp.riccati_backward), a state equality through its value at
+the next state (so it holds from x_1 on), and the line search weighs its violation in an L1
+merit at the boundary slope (`equality_l1`).
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ def relaxed_log(z: ca.SX, delta: float = RELAX) -> ca.SX:
 def _side_penalty(c: Constraint, sign: int, bound: float, g: ca.SX) -> ca.SX:
     """The term of one side of c as a function of its entry's value g (see `term`)."""
     if sign == 0:
-        return c.soft * (g - bound) ** 2
+        return c.soft * (g - bound) ** 2 if c.soft is not None else ca.SX(0)
     if c.soft is not None:
         return c.soft * ca.fmax(0, sign * (g - bound)) ** 2
     return c.barrier * relaxed_log(sign * (bound - g) / c.scale)
@@ -84,7 +88,7 @@ def stage_curvature(problem: Problem, stage: str, v: ca.SX, hard: bool = True) -
     out = ca.SX(n, n)
     gamma = ca.SX.sym("gamma")
     for c in of_stage(problem, stage):
-        if not (hard or c.soft is not None):
+        if not (hard or c.soft is not None) or c.is_hard_equality:
             continue
         for k, sign, bound in sides(c):
             second = ca.hessian(_side_penalty(c, sign, bound, gamma), gamma)[0]
@@ -93,15 +97,40 @@ def stage_curvature(problem: Problem, stage: str, v: ca.SX, hard: bool = True) -
     return out
 
 
+def boundary_slope(c: Constraint) -> float:
+    """A hard constraint's barrier slope at its boundary, 2 barrier / (delta scale): the
+    largest pull it holds without a violation; for a hard equality, the weight of its
+    violation in the line search's L1 merit (exact while its multipliers stay below it)."""
+    return 2 * c.barrier / (RELAX * c.scale)
+
+
 def boundary_pull(c: Constraint, g: ca.SX) -> ca.SX:
-    """A hard constraint's barrier slope at its boundary (2 barrier / (delta scale), the
-    largest pull it holds without a violation) times g, one side of every entry: the term
-    whose gradient is the largest an active hard constraint adds to the residual."""
+    """A hard constraint's boundary slope times g, one side of every entry: the term whose
+    gradient is the largest an active hard constraint adds to the residual."""
     out = ca.SX(0)
     if c.soft is None:
-        slope = 2 * c.barrier / (RELAX * c.scale)
         for k in {k for k, _, _ in sides(c)}:
-            out += slope * g[k]
+            out += boundary_slope(c) * g[k]
+    return out
+
+
+def hard_equalities(problem: Problem, stages=("path", "first", "terminal")) -> list:
+    return [c for c in problem.general_constraints if c.is_hard_equality and c.stage in stages]
+
+
+def on_states_only(problem: Problem, c: Constraint) -> bool:
+    return not ca.depends_on(c.expr, problem.u_sym)
+
+
+def equality_l1(problem: Problem, xs, us, ps, th) -> ca.SX:
+    """sum over the stages of each hard equality of boundary_slope * |c - value|: the merit
+    the line search adds (times dtau) to the cost, so that a step that gains feasibility at
+    some cost passes the test."""
+    out = ca.SX(0)
+    for c in hard_equalities(problem):
+        for _, g in along(problem, c, xs, us, ps, th):
+            for k in range(c.size):
+                out += boundary_slope(c) * ca.fabs(g[k] - c.lower[k])
     return out
 
 
@@ -114,10 +143,13 @@ def violation(c: Constraint, g: ca.SX) -> ca.SX:
     return out
 
 
-def stage_indices(c: Constraint, N: int):
+def stage_indices(c: Constraint, N: int, shifted: bool = False):
     """(stage, input stage) of every stage c holds on over a horizon of N: path 0..N-1,
-    first 0, terminal N (whose expression uses no input: the last one is passed)."""
+    first 0, terminal N (whose expression uses no input: the last one is passed); shifted
+    (a hard equality on states: kept from x_1 on) path 1..N, first 1."""
     stages = {"path": range(N), "first": [0], "terminal": [N]}[c.stage]
+    if shifted:
+        return [(i + 1, i) for i in stages]
     return [(i, min(i, N - 1)) for i in stages]
 
 
@@ -126,7 +158,8 @@ def along(problem: Problem, c: Constraint, xs, us, ps, th) -> list:
     predicted states xs (x_0..x_N), the stage inputs us and the stage references ps."""
     g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
                     [c.expr])
-    return [(i, g(xs[i], us[j], ps[i], th)) for i, j in stage_indices(c, len(us))]
+    shifted = c.is_hard_equality and on_states_only(problem, c)
+    return [(i, g(xs[i], us[j], ps[i], th)) for i, j in stage_indices(c, len(us), shifted)]
 
 
 def of_stage(problem: Problem, stage: str) -> list[Constraint]:
@@ -138,6 +171,6 @@ def stage_term(problem: Problem, stage: str, hard: bool = True) -> ca.SX:
     "terminal"); hard=False leaves the hard ones out (the oracle enforces those exactly)."""
     out = ca.SX(0)
     for c in of_stage(problem, stage):
-        if hard or c.soft is not None:
+        if (hard or c.soft is not None) and not c.is_hard_equality:
             out += term(c, c.expr)
     return out

@@ -34,6 +34,7 @@ class OcpFunctions:
 
     problem: Problem
     hard_terms: bool = True  # the hard constraints' barriers in the costs
+    merit: bool = True  # the hard equalities' L1 merit in the cost J (the solver's line search)
 
     @property
     def N(self) -> int:
@@ -181,11 +182,31 @@ class OcpFunctions:
         _, _, _, _, g = self._stage_functions
         us, ps = self.blocks(U, P)
         xs = self.forward_states(U, x0, P, dtau, th)
-        J = g(xs[self.N], ps[self.N], th, w)
+        J = g(xs[self.N], ps[self.N], th, w) + self._merit(xs, us, ps, dtau, th)
         for i in range(self.N):
             J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)
         return ca.Function(f"{self.problem.name}_cost", [U, x0, P, dtau, th, w], [ca.densify(J)],
                            ["U", "x0", "P", "dtau", "params", "weights"], ["J"], {"cse": True})
+
+    def _merit(self, xs, us, ps, dtau, th) -> ca.SX:
+        """dtau times the hard equalities' L1 merit (constraints.equality_l1), 0 without."""
+        if not self.merit or not constraints.hard_equalities(self.problem):
+            return ca.SX(0)
+        return dtau * constraints.equality_l1(self.problem, xs, us, ps, th)
+
+    @cached_property
+    def equality_l1(self) -> ca.Function | None:
+        """(U, x0, P, dtau, params, weights) -> E, the hard equalities' L1 merit divided by
+        dtau: along a Newton step (which zeroes their linearization) the merit's slope is
+        dtau (G . step - E). None without hard equalities."""
+        if not constraints.hard_equalities(self.problem):
+            return None
+        U, x0, P, dtau, th, w = self._horizon_symbols
+        us, ps = self.blocks(U, P)
+        xs = self.forward_states(U, x0, P, dtau, th)
+        return ca.Function(f"{self.problem.name}_equality_l1", [U, x0, P, dtau, th, w],
+                           [ca.densify(constraints.equality_l1(self.problem, xs, us, ps, th))],
+                           ["U", "x0", "P", "dtau", "params", "weights"], ["E"], {"cse": True})
 
     # ---- the same passes stage by stage (the stagewise layout: called in a C loop) ----------
     @cached_property
@@ -401,7 +422,7 @@ class OcpFunctions:
         us, ps = self.blocks(U, P)
         xs = self.forward_states(U, x0, P, dtau, th)
         d, _, A, B = self._linear_stage
-        J = g(xs[self.N], ps[self.N], th, w)
+        J = g(xs[self.N], ps[self.N], th, w) + self._merit(xs, us, ps, dtau, th)
         for i in range(self.N):
             J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)
         jac = ca.Function("stage_jacobians", [pr.x_sym, pr.u_sym, pr.ref_sym, d, pr.param_sym],
@@ -492,6 +513,30 @@ class OcpFunctions:
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
 
+        def equality_rows(stages):
+            """(Cx, Cu, c) of the hard equalities on the stage: a mixed one by its own
+            Jacobians, a state one at x_next by its Jacobian there times A and B."""
+            mixed = [c for c in constraints.hard_equalities(pr, stages)
+                     if not constraints.on_states_only(pr, c)]
+            state = [c for c in constraints.hard_equalities(pr, stages)
+                     if constraints.on_states_only(pr, c)]
+            Cx, Cu, vals = [], [], []
+            for c in mixed:
+                g = c.expr - ca.DM(list(c.lower))
+                Cx.append(ca.jacobian(g, x))
+                Cu.append(ca.jacobian(g, u))
+                vals.append(g)
+            if state:
+                x_next = x + dtau * self.increment(x, u, p, dtau, th)
+                g = ca.vertcat(*[c.expr - ca.DM(list(c.lower)) for c in state])
+                D = ca.substitute(ca.jacobian(g, x), x, x_next)
+                Cx.append(ca.mtimes(D, A))
+                Cu.append(ca.mtimes(D, B))
+                vals.append(ca.substitute(g, x, x_next))
+            if not vals:
+                return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
+            return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
+
         def backward(name, stages):
             hess = convexified(pr.stage_cost, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
@@ -500,10 +545,22 @@ class OcpFunctions:
             Rux = S.T + ca.mtimes(BP, A)
             rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
             L, d = ldl_factor(Ruu)
-            sol = ldl_apply(L, d, rhs)
-            K, k = -sol[:, :nx], -sol[:, nx]
-            p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k)
-            P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K)
+            Cx, Cu, c = equality_rows(stages)
+            if c.numel() == 0:
+                sol = ldl_apply(L, d, rhs)
+                K, k = -sol[:, :nx], -sol[:, nx]
+                p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k)
+                P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K)
+            else:  # the rows Cx dx + Cu du + c = 0 by their multipliers (range space)
+                sol = ldl_apply(L, d, ca.horzcat(rhs, Cu.T))
+                M, Mc = sol[:, :nx + 1], sol[:, nx + 1:]
+                Lw, dw = ldl_factor(ca.mtimes(Cu, Mc))
+                nus = ldl_apply(Lw, dw, ca.horzcat(Cx, c) - ca.mtimes(Cu, M))
+                sol = M + ca.mtimes(Mc, nus)
+                K, k = -sol[:, :nx], -sol[:, nx]
+                p_new = ca.mtimes(A.T, pv) + ca.mtimes(Rux.T, k) + ca.mtimes(Cx.T, nus[:, nx])
+                P_new = Q + ca.mtimes(ca.mtimes(A.T, Pm), A) + ca.mtimes(Rux.T, K) \
+                    + ca.mtimes(Cx.T, nus[:, :nx])
             outs = [ca.densify(pack_upper(P_new)), ca.densify(p_new),
                     ca.densify(ca.reshape(K.T, nu * nx, 1)), ca.densify(k)]
             names = ["P", "pv", "K", "k"]

@@ -48,6 +48,13 @@ class Constraint:
         return any(lo == hi for lo, hi in zip(self.lower, self.upper))
 
     @property
+    def is_hard_equality(self) -> bool:
+        """Every entry an equality, hard: kept by the Riccati sweep's stage equations, not a
+        cost term (derive/constraints.py)."""
+        return self.soft is None and not self.is_input_box and \
+            all(lo == hi for lo, hi in zip(self.lower, self.upper))
+
+    @property
     def kind(self) -> str:
         """What a solver family must support to take this constraint."""
         if self.is_input_box:

@@ -195,6 +195,65 @@ def _constraints(pr: Problem) -> None:
                     f"{where}" + (f" entry {k}" if c.size > 1 else "")
                     + ": depends on no state or input, so no decision can satisfy or violate "
                     "it")
+        if c.soft is None and c.is_equality and not c.is_hard_equality:
+            raise ProblemError(f"{where}: hard, with equality and inequality entries; declare "
+                               "the equality entries as a constraint of their own")
+    _hard_equalities(pr)
+
+
+def equality_rows(pr: Problem, c) -> ca.SX:
+    """The rows a hard equality puts on a stage's inputs: its expression if it uses an input,
+    else (a state equality, kept from x_1 on) its rate along the model, whose dependence on
+    the inputs is that of c(x_next) (relative degree one)."""
+    if ca.depends_on(c.expr, pr.u_sym):
+        return c.expr
+    return ca.mtimes(ca.jacobian(c.expr, pr.x_sym), pr.dynamics)
+
+
+def _hard_equalities(pr: Problem) -> None:
+    """Hard equalities are solved stage by stage by the Riccati sweep: each stage's rows must
+    be solvable for its inputs (no more rows than inputs, full structural rank in the
+    inputs), so a state equality must reach the inputs within one step."""
+    hard = [c for c in pr.general_constraints if c.is_hard_equality]
+    for c in hard:
+        where = f"constraint {c.name!r}"
+        if c.stage == "terminal":
+            raise ProblemError(
+                f"{where}: a hard terminal equality is not taken (no input acts on x_N "
+                "alone); a hard path equality on states holds on x_1..x_N, or declare it soft "
+                "with a weight")
+        if not ca.depends_on(c.expr, pr.u_sym) and ca.depends_on(c.expr, pr.ref_sym):
+            raise ProblemError(
+                f"{where}: a hard equality on states alone may not use references (it is kept "
+                "at the next stage's state); write it with an input or declare it soft with a "
+                "weight")
+        uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
+        if any(uses_inputs) and not all(uses_inputs):
+            raise ProblemError(
+                f"{where}: hard, with entries on states alone and entries on inputs (kept at "
+                "different stages); declare the state entries as a constraint of their own")
+        rows = equality_rows(pr, c)
+        for k in range(c.size):
+            if not ca.depends_on(rows[k], pr.u_sym):
+                raise ProblemError(
+                    f"{where}" + (f" entry {k}" if c.size > 1 else "") + ": hard, on states "
+                    "that no input moves within one step (relative degree above one); "
+                    "constrain its rate instead, or declare it soft with a weight")
+    for stages, label in ((("path",), "every stage"), (("path", "first"), "the first stage")):
+        rows = [equality_rows(pr, c) for c in hard if c.stage in stages]
+        if not rows:
+            continue
+        E = ca.vertcat(*rows)
+        names = ", ".join(repr(c.name) for c in hard if c.stage in stages)
+        if E.numel() > pr.nu:
+            raise ProblemError(
+                f"hard equality constraints {names}: {E.numel()} rows on {label}, more than "
+                f"the {pr.nu} inputs that must satisfy them; declare some soft with a weight")
+        if ca.sprank(ca.jacobian(E, pr.u_sym).sparsity()) < E.numel():
+            raise ProblemError(
+                f"hard equality constraints {names}: their rows on {label} are not "
+                "independent in the inputs (structural rank below their number); remove the "
+                "redundant one or declare it soft with a weight")
 
 
 def validate_scenario(pr: Problem, sc: Scenario) -> None:
@@ -294,8 +353,9 @@ def _initial_point(pr: Problem, sc: Scenario, ref0) -> None:
                 "logs, square roots and powers there, or change x0 or the input's initial "
                 "value")
     for c in pr.general_constraints:
-        if c.soft is None and c.stage != "terminal":
-            _feasible_at_start(pr, c, x0, ref0, where)
+        if c.soft is None and c.stage != "terminal" and not (
+                c.is_hard_equality and not ca.depends_on(c.expr, pr.u_sym)):
+            _feasible_at_start(pr, c, x0, ref0, where)  # a state equality: from x_1 on
 
 
 def _feasible_at_start(pr: Problem, c, x0, ref0, where: str) -> None:

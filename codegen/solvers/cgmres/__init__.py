@@ -5,7 +5,7 @@ continuation step by forward-difference GMRES, optionally a Newton corrector. Pr
 
 from __future__ import annotations
 
-from ...derive.constraints import of_stage
+from ...derive.constraints import hard_equalities, of_stage
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -25,9 +25,9 @@ class CgmresFamily(SolverFamily):
     split_option = "split_update"
     variants = _options.VARIANTS
     status_flags = ("CLIPPED", "NO_REFERENCE", "RECOVERED", "FALLBACK", "SOFT_ACTIVE")
-    # every general constraint as a term of the costs (derive/constraints.py); an equality
-    # only soft (the shooting step has no multiplier for it)
-    constraint_kinds = frozenset({"input_box", "equality_soft"} | {
+    # every general constraint as a term of the costs (derive/constraints.py), but a hard
+    # equality: the Riccati sweep's stage equations (options.validated says which steps)
+    constraint_kinds = frozenset({"input_box", "equality", "equality_soft"} | {
         f"{stage}_inequality{soft}" for stage in ("path", "first", "terminal")
         for soft in ("", "_soft")})
     sample_values = True
@@ -85,7 +85,11 @@ class CgmresFamily(SolverFamily):
                     diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
                                               ("line_search", ls)) if getattr(base, k) != v}
                     out.append(("gauss-newton", {**diff, **chord}))
-        return out + [("robust", {}), ("dissertation", {})]
+        out += [("robust", {}), ("dissertation", {})]
+        if hard_equalities(problem):  # only the Riccati sweep keeps them (options.validated)
+            out = [(preset, o) for preset, o in out
+                   if preset == "gauss-newton" and not o.get("reuse_factorization")]
+        return out
 
     def calls_per_update(self, problem, options):
         p, N = problem.name, problem.N
@@ -120,6 +124,8 @@ class CgmresFamily(SolverFamily):
             calls = out
         if problem.general_constraints:
             calls[f"{p}_violation"] = 1
+        if hard_equalities(problem) and options.step == "gauss_newton":
+            calls[f"{p}_equality_l1"] = gn if options.line_search else 0
         return calls
 
     def solution_size(self, problem, options) -> int:
@@ -154,6 +160,8 @@ class CgmresFamily(SolverFamily):
                 functions.append(ocp.riccati_backward_first(options.hessian, reuse))
         if ocp.violation is not None:
             functions.append(ocp.violation)
+        if ocp.equality_l1 is not None:
+            functions.append(ocp.equality_l1)
         if self._pulls(options, ocp):
             functions.append(ocp.constraint_pull)
         if ocp.hold is not None:
@@ -185,6 +193,7 @@ class CgmresFamily(SolverFamily):
             "constraint_pull": self._pulls(options, ocp),
             "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
+            "equalities": ocp.equality_l1 is not None,
             "first_stage": ocp.first_stage_cost is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nfactor": problem.nu * (problem.nu + 1) // 2,

@@ -104,6 +104,13 @@ class CGMRESOptions:
         if self.split_update and self.step != "gauss_newton":
             raise ProblemError("solver option split_update: only for step = gauss_newton (its "
                                "feedback takes the Riccati sweep's first-stage gain)")
+        equalities = [c.name for c in problem.general_constraints if c.is_hard_equality]
+        if equalities and (self.step != "gauss_newton" or self.reuse_factorization):
+            raise ProblemError(
+                f"hard equality constraint {equalities[0]!r}: kept by the Riccati sweep of "
+                "step = gauss_newton with reuse_factorization off (the gauss-newton preset); "
+                "the continuation and chord steps do not take it: declare it soft with a "
+                "weight")
         if self.stagewise and problem.general_constraints:
             raise ProblemError("solver option stagewise: not with general constraints (their "
                                "terms and violations are whole-horizon functions)")

@@ -74,6 +74,7 @@ class CGMRESController:
             self._forward = evaluator(self.ocp.riccati_forward)
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
                 if reuse else None
+        self._equality_l1 = evaluator(self.ocp.equality_l1)
         self._fallback = evaluator(self.ocp.fallback)
         self._sample_prediction = evaluator(self.ocp.sample_prediction) \
             if options.split_update else None
@@ -281,7 +282,7 @@ class CGMRESController:
                     step = np.zeros(self.n)
                     for _ in range(o.init_gmres_restarts):
                         step, _ = self._gmres(apply, -G, step, kdim)
-                slope = dot(G, step)
+                slope = dot(G, step) - self.equality_merit(U, x0, P, dtau)
                 if not slope < 0.0:  # not a descent direction: scaled gradient step
                     Dg = self._diagonal(U, x0, P, dtau, F0) + Sigma
                     floor = 1e-8 * float(np.max(np.abs(Dg)))
@@ -380,6 +381,14 @@ class CGMRESController:
                 s = s + (math.log(prod) if prod > 0.0 else -math.inf if prod == 0.0 else math.nan)
                 prod = 1.0
         return J - dtau * gamma * (s if inside else -math.inf)
+
+    def equality_merit(self, U, x, P, dtau) -> float:
+        """E: the hard equalities' L1 merit at U over dtau (ocp.equality_l1), 0 without; a
+        Newton step zeroes their linearization, so it lowers the merit's slope by E."""
+        if self._equality_l1 is None:
+            return 0.0
+        return float(np.array(self._equality_l1(U, x, P, dtau, self.params,
+                                                self.weights)).ravel()[0])
 
     def barrier_curvature(self, U, gamma) -> np.ndarray:
         a, b = self.hi - U, U - self.lo
@@ -551,7 +560,7 @@ class CGMRESController:
             return alpha
         J0 = self.barrier_cost(U, x, P, dtau, self.gamma, J)
         G = F0 + self.barrier_gradient(U, self.gamma)
-        slope = dtau * dot(G, dU)
+        slope = dtau * (dot(G, dU) - self.equality_merit(U, x, P, dtau))
         slope = slope if slope < 0.0 else 0.0
         for _ in range(L):
             trial, _ = self._safeguard(U, U + alpha * dU)

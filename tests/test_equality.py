@@ -1,0 +1,130 @@
+"""Hard equality constraints: kept by the Riccati sweep of the gauss-newton step (its stage
+equations), against IPOPT on the same OCP, C against Python, and the refusals."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from codegen import Problem, Scenario
+from codegen.build import generate
+from codegen.check.oracle import OracleNLP
+from codegen.check.verify import verify
+from codegen.derive import OcpFunctions
+from codegen.errors import ProblemError
+from codegen.problem import load_problem
+from codegen.solvers import get as solver_family
+
+from conftest import EXAMPLES, compilers
+from test_problem_matrix import _compile
+
+
+def linear_cart(kind: str, bounded: bool = False) -> Problem:
+    """A linear cart with two forces, a quadratic cost and one hard equality: "mixed" (the
+    forces' difference tied to the speed: rows in the state and the inputs), "state" (the
+    speed held at 0.2, kept from x_1 on) or none ("free"). Linear-quadratic with linear
+    rows, so one Newton step of the Riccati sweep is the exact optimum."""
+    ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=6)
+    x, v = ocp.states(["x", "v"])
+    lo, hi = (-3.0, 3.0) if bounded else (-np.inf, np.inf)
+    a, b = ocp.inputs(["a", "b"], lo, hi)
+    (xd,) = ocp.references(["xd"])
+    ocp.set_dynamics([v, a + 0.5 * b - 0.2 * v])
+    ocp.set_stage_cost(10 * (x - xd) ** 2 + v ** 2 + 0.1 * a ** 2 + 0.3 * b ** 2)
+    ocp.set_terminal_cost(20 * (x - xd) ** 2)
+    ocp.tracking_error("x", "x", "xd")
+    if kind == "mixed":
+        ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
+    elif kind == "state":
+        ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
+    ocp.solver_options["residual_bound"] = 0.0
+    ocp.add_scenario(Scenario("step", lambda t: [1.0], [0.0, 0.0], 3.0))
+    return ocp
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("kind", ["mixed", "state"])
+def test_riccati_step_is_the_equality_constrained_optimum(kind):
+    """The init's Newton steps of an LQ problem land on IPOPT's optimum of the same OCP with
+    the equality as a constraint, and the plan keeps the equality on every stage."""
+    pr = linear_cart(kind)
+    ocp = OcpFunctions(pr)
+    fam = solver_family("cgmres")
+    ctl = fam.controller(pr, fam.options_for(pr), ocp, pr.scenario("step"))
+    x0 = np.array([0.0, 0.05])
+    ctl.init(0.0, x0)
+    P = np.array(ctl.P_prev)
+    oracle = OracleNLP(pr, ocp).solve(x0, P, ctl.dtau_prev, pr.default_parameters(),
+                                      pr.default_weights(), np.zeros(pr.N * pr.nu))
+    assert oracle.success
+    assert np.max(np.abs(ctl.U - oracle.U)) < 1e-7
+    X = np.array(ocp.predicted_states(ctl.U, x0, P, ctl.dtau_prev, [])).reshape(-1, 2)
+    U = ctl.U.reshape(-1, 2)
+    if kind == "mixed":
+        rows = U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1]
+    else:
+        rows = X[1:, 1] - 0.2  # from x_1 on
+    assert np.max(np.abs(rows)) < 1e-10
+    hard, _ = ocp.violation(ctl.U, x0, P, ctl.dtau_prev, [], [])
+    assert float(hard) < 1e-10
+
+
+@pytest.mark.parametrize("name,scenario", [("falcon_no_sway", "circle"),
+                                           ("falcon_bow_thruster", "eight")])
+def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario):
+    """C against Python in closed loop; the MSE within 1.25x of IPOPT's with the equality as
+    a constraint; the equality's closed-loop violation the oracle's (for the sway equality,
+    the plant's motion between samples, which the Euler prediction does not see)."""
+    pr = load_problem(EXAMPLES / f"{name}.py")
+    report = verify(pr, scenario=scenario, root=build_root, oracle="barrier", duration=15.0)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    for out in ("X", "Y"):
+        assert report["mse"][out] <= 1.25 * report["oracle_mse"][out]
+    viol, oracle_viol = report["max_constraint_violation"], report["oracle_max_constraint_violation"]
+    if name == "falcon_bow_thruster":  # on the inputs: exact
+        assert viol < 1e-9
+    else:
+        assert viol == pytest.approx(oracle_viol, rel=0.05)
+        assert 1e-4 < viol < 1e-2
+
+
+def test_hard_equality_compiles_warning_free(tmp_path):
+    gen = generate(linear_cart("mixed", bounded=True), tmp_path / "gen", solver="cgmres")
+    for cc in compilers():
+        _compile(gen.path, cc)
+    _compile(gen.path, compilers()[0], ["-DEQ_MIXED_SINGLE_PRECISION"])
+
+
+def _cart_with(expr_of, lower=0.0, upper=0.0, **kwargs):
+    pr = linear_cart("free")
+    pr.constrain(expr_of(pr), lower, upper, name="bad", **kwargs)
+    return pr
+
+
+@pytest.mark.parametrize("expr_of,kwargs,message", [
+    (lambda pr: pr.x_sym[0] - 1.0, {}, "relative degree above one"),
+    (lambda pr: pr.x_sym[1] - pr.ref_sym[0], {}, "on states alone may not use references"),
+    (lambda pr: pr.x_sym[1], {"stage": "terminal"}, "hard terminal equality is not taken"),
+    (lambda pr: ca.vertcat(pr.u_sym[0], pr.u_sym[0] + pr.x_sym[1], pr.u_sym[1]), {},
+     "3 rows on every stage, more than the 2 inputs"),
+    (lambda pr: ca.vertcat(pr.u_sym[0] + pr.x_sym[1], 2 * pr.u_sym[0]), {},
+     "not independent in the inputs"),
+])
+def test_malformed_hard_equalities_are_refused_by_name(expr_of, kwargs, message):
+    with pytest.raises(ProblemError, match=f"'bad'.*{message}"):
+        generate(_cart_with(expr_of, **kwargs), "/tmp/never-written", solver="cgmres")
+
+
+def test_mixed_equality_and_inequality_entries_are_refused():
+    pr = _cart_with(lambda pr: ca.vertcat(pr.u_sym[0] - pr.u_sym[1], pr.x_sym[1]),
+                    [0.0, -1.0], [0.0, 1.0])
+    with pytest.raises(ProblemError, match="'bad'.*equality and inequality entries"):
+        generate(pr, "/tmp/never-written", solver="cgmres")
+
+
+@pytest.mark.parametrize("preset", ["robust", "dissertation", "gauss-newton-chord"])
+def test_steps_without_the_constrained_sweep_refuse_hard_equalities(preset):
+    with pytest.raises(ProblemError, match="'tie'.*Riccati sweep.*soft with a weight"):
+        generate(linear_cart("mixed"), "/tmp/never-written", solver="cgmres", preset=preset)
