@@ -23,7 +23,8 @@ from test_problem_matrix import _compile
 def linear_cart(kind: str, bounded: bool = False) -> Problem:
     """A linear cart with two forces, a quadratic cost and one hard equality: "mixed" (the
     forces' difference tied to the speed: rows in the state and the inputs), "state" (the
-    speed held at 0.2, kept from x_1 on) or none ("free"). Linear-quadratic with linear
+    speed held at 0.2, kept from x_1 on), "first" (that and a mixed row on stage 0 only) or
+    none ("free"). Linear-quadratic with linear
     rows, so one Newton step of the Riccati sweep is the exact optimum."""
     ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=6)
     x, v = ocp.states(["x", "v"])
@@ -38,13 +39,16 @@ def linear_cart(kind: str, bounded: bool = False) -> Problem:
         ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
     elif kind == "state":
         ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
+    elif kind == "first":  # the state row on every stage and a mixed one on stage 0
+        ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
+        ocp.constrain(a - 2 * b + x, 0.5, 0.5, name="kick", stage="first", barrier=1.0)
     ocp.solver_options["residual_bound"] = 0.0
     ocp.add_scenario(Scenario("step", lambda t: [1.0], [0.0, 0.0], 3.0))
     return ocp
 
 
 @pytest.mark.fast
-@pytest.mark.parametrize("kind", ["mixed", "state"])
+@pytest.mark.parametrize("kind", ["mixed", "state", "first"])
 def test_riccati_step_is_the_equality_constrained_optimum(kind):
     """The init's Newton steps of an LQ problem land on IPOPT's optimum of the same OCP with
     the equality as a constraint, and the plan keeps the equality on every stage."""
@@ -65,6 +69,8 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind):
         rows = U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1]
     else:
         rows = X[1:, 1] - 0.2  # from x_1 on
+    if kind == "first":
+        rows = np.append(rows, U[0, 0] - 2 * U[0, 1] + X[0, 0] - 0.5)
     assert np.max(np.abs(rows)) < 1e-10
     hard, _ = ocp.violation(ctl.U, x0, P, ctl.dtau_prev, [], [])
     assert float(hard) < 1e-10
