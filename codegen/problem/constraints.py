@@ -64,8 +64,9 @@ class Constraint:
 
     def describe(self) -> str:
         bounds = ", ".join(_interval(lo, hi) for lo, hi in zip(self.lower, self.upper))
+        where = "" if self.is_equality and self.size == 1 else "in "
         return (f"{self.name}: {self.stage} {'soft (weight %g)' % self.soft if self.soft else 'hard'}"
-                f" constraint in {bounds}")
+                f" constraint {where}{bounds}")
 
 
 def _interval(lo: float, hi: float) -> str:

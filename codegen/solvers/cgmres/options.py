@@ -197,8 +197,9 @@ VARIANTS = {
 }
 
 # The Newton budget of the gauss-newton step at least, where a problem declares general
-# constraints: measured on tests/test_constraints.py's cart and the examples of
-# docs/constraints.md (two or three steps lose the cart at its speed limit).
+# constraints other than hard equalities: measured on tests/test_constraints.py's cart and the
+# examples of docs/constraints.md (two or three steps lose the cart at its speed limit; the
+# equality examples track with the preset's two).
 CONSTRAINED_BUDGET = {"gn_iterations": 4, "line_search": 1}
 
 FLOAT_EPS = 1.1920929e-07
@@ -243,8 +244,10 @@ def options_for(problem, preset, single_precision: bool, merged: dict,
     n = problem.N * problem.nu
     caps = {k: n for k in KRYLOV_SETTINGS if k not in merged and getattr(base, k) > n}
     opts = replace(base, **caps)
-    if problem.general_constraints and opts.step == "gauss_newton":
-        # a constraint's barrier changes its curvature along a step (docs/constraints.md)
+    if any(not c.is_hard_equality for c in problem.general_constraints) and \
+            opts.step == "gauss_newton":
+        # a constraint's barrier or penalty changes its curvature along a step
+        # (docs/constraints.md); a hard equality's rows do not need the larger budget
         budget = {k: v for k, v in CONSTRAINED_BUDGET.items()
                   if k not in merged and getattr(opts, k) < v}
         opts = replace(opts, **budget)
