@@ -197,9 +197,10 @@ VARIANTS = {
 }
 
 # The Newton budget of the gauss-newton step at least, where a problem declares general
-# constraints other than hard equalities: measured on tests/test_constraints.py's cart and the
-# examples of docs/constraints.md (two or three steps lose the cart at its speed limit; the
-# equality examples track with the preset's two).
+# constraints: measured on tests/test_constraints.py's cart and the examples of
+# docs/constraints.md (two or three steps lose the cart at its speed limit; the Falcon's hard
+# no-sway equality at N = 5 on the eight, its inputs at their bounds for 40 samples: X 2.04x
+# the exact NMPC's with two steps, 1.52x with three, 1.17x with four).
 CONSTRAINED_BUDGET = {"gn_iterations": 4, "line_search": 1}
 
 FLOAT_EPS = 1.1920929e-07
@@ -244,10 +245,8 @@ def options_for(problem, preset, single_precision: bool, merged: dict,
     n = problem.N * problem.nu
     caps = {k: n for k in KRYLOV_SETTINGS if k not in merged and getattr(base, k) > n}
     opts = replace(base, **caps)
-    if any(not c.is_hard_equality for c in problem.general_constraints) and \
-            opts.step == "gauss_newton":
-        # a constraint's barrier or penalty changes its curvature along a step
-        # (docs/constraints.md); a hard equality's rows do not need the larger budget
+    if problem.general_constraints and opts.step == "gauss_newton":
+        # a constraint's barrier changes its curvature along a step (docs/constraints.md)
         budget = {k: v for k, v in CONSTRAINED_BUDGET.items()
                   if k not in merged and getattr(opts, k) < v}
         opts = replace(opts, **budget)
