@@ -81,7 +81,8 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind):
 def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario):
     """C against Python in closed loop; the MSE within 1.25x of IPOPT's with the equality as
     a constraint; the equality's closed-loop violation the oracle's (for the sway equality,
-    the plant's motion between samples, which the Euler prediction does not see)."""
+    the plant's motion between samples, which the Euler prediction does not see), while the
+    solver's own predictions meet it to the last Newton step's residue."""
     pr = load_problem(EXAMPLES / f"{name}.py")
     report = verify(pr, scenario=scenario, root=build_root, oracle="barrier", duration=15.0)
     assert report["passed"], report["failures"]
@@ -89,11 +90,13 @@ def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario)
     for out in ("X", "Y"):
         assert report["mse"][out] <= 1.25 * report["oracle_mse"][out]
     viol, oracle_viol = report["max_constraint_violation"], report["oracle_max_constraint_violation"]
+    predicted = report["predicted_violation"]  # on the solver's own predictions
     if name == "falcon_bow_thruster":  # on the inputs: exact
-        assert viol < 1e-9
+        assert viol < 1e-9 and predicted["max"] < 1e-9
     else:
         assert viol == pytest.approx(oracle_viol, rel=0.05)
         assert 1e-4 < viol < 1e-2
+        assert predicted["median"] < 1e-9 and predicted["max"] < 1e-4
 
 
 def test_hard_equality_compiles_warning_free(tmp_path):

@@ -297,6 +297,24 @@ def suboptimality(problem: Problem, ocp: OcpFunctions, run, reference, bounds: s
             "ipopt_seconds_median": float(np.median(seconds))}
 
 
+def predicted_violation(problem: Problem, ocp: OcpFunctions, run, reference,
+                        horizon_alpha: float) -> dict | None:
+    """The largest hard violation over the horizon each recorded input sequence U_k predicts
+    from its sample (ocp.violation, what <prefix>_constraint_violation reports): max and
+    median over the samples; None without general constraints or recorded sequences. Next
+    to the closed-loop violation it separates what the solver leaves on its own predictions
+    from what the plant does between samples."""
+    if ocp.violation is None or run.solution is None:
+        return None
+    params, weights = problem.default_parameters(), problem.default_weights()
+    n = problem.N * problem.nu
+    refs = stage_references(problem, reference, horizon_alpha, run.t)
+    worst = [float(ocp.violation(run.solution[k, :n], x, P, dtau, problem.hold(x, params),
+                                 weights)[0])
+             for k, (x, (P, dtau)) in enumerate(zip(run.x, refs))]
+    return {"max": float(np.max(worst)), "median": float(np.median(worst))}
+
+
 def bound_violation(problem: Problem, run) -> float:
     """Largest amount by which an applied input (or a predicted one) leaves its bounds."""
     lo = np.array([i.lower for i in problem.input_specs])
@@ -341,6 +359,9 @@ def quality(generated, settings, run, bounds: str = "barrier", progress=None) ->
                                   "max_s": float(seconds.max())},
         "suboptimality": sub,
         "max_bound_violation": bound_violation(pr, run),
+        "predicted_violation": predicted_violation(
+            pr, ocp, run, ocp.reference(generated.scenario, f"{pr.name}_subopt_ref"),
+            generated.family.oracle_settings(generated.options)["horizon_alpha"]),
         "oracle_max_constraint_violation": constraint_violation(pr, oracle_run),
         "_oracle_run": oracle_run,
     }

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ProblemError
 from ..problem import Problem
 from ..status import DIVERGED, RECOVERED, SOFT_ACTIVE
 from ..markdown import fmt, preamble, table
@@ -200,6 +201,20 @@ def run_cases(problem: Problem, generated_for_scenario, root: Path, oracles: Ora
     return case_list
 
 
+def _literal_instructions(gen, problem, scenario, root):
+    """Instructions per update of the family's baseline preset (the literal algorithm) on the
+    same problem; None without one, or where it does not take the problem (a hard
+    equality: only the gauss-newton step keeps it)."""
+    from ..check.verify import generated_for
+    base = gen.family.baseline_preset
+    if not base:
+        return None
+    try:
+        return instructions(generated_for(problem, scenario, base, root, gen.family.name), root)
+    except ProblemError:
+        return None
+
+
 def vehicles_table(problem: Problem, scenarios: list[str], horizons: list[int], root: Path,
                    command: str, progress=None, choice=None, also=(), perturbations: int = 4,
                    seed: int = 0) -> str:
@@ -234,9 +249,7 @@ def vehicles_table(problem: Problem, scenarios: list[str], horizons: list[int], 
         run_cases(pr, build, root, oracles, mine, progress, done, total)
         gen = build(scs[0])
         ours = instructions(gen, root)
-        base = gen.family.baseline_preset
-        literal = instructions(generated_for(pr, scs[0], base, root, gen.family.name), root) \
-            if ours is not None and base else None
+        literal = _literal_instructions(gen, pr, scs[0], root) if ours is not None else None
         for case in mine:
             r = case.result
             rows.append([f"{pr.name} N={pr.N}", case.scenario, case.start,
