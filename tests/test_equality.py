@@ -137,3 +137,14 @@ def test_mixed_equality_and_inequality_entries_are_refused():
 def test_steps_without_the_constrained_sweep_refuse_hard_equalities(preset):
     with pytest.raises(ProblemError, match="'tie'.*Riccati sweep.*soft with a weight"):
         generate(linear_cart("mixed"), "/tmp/never-written", solver="cgmres", preset=preset)
+
+
+@pytest.mark.fast
+def test_tune_searches_only_steps_that_keep_hard_equalities():
+    pr = linear_cart("mixed", bounded=True)
+    fam = solver_family("cgmres")
+    candidates = fam.tune_candidates(pr)
+    assert candidates and all(preset == "gauss-newton" and not o.get("reuse_factorization")
+                              for preset, o in candidates)
+    for preset, o in candidates:  # each one builds
+        fam.options_for(pr, preset, **o)
