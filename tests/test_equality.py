@@ -23,9 +23,9 @@ from test_problem_matrix import _compile
 def linear_cart(kind: str, bounded: bool = False) -> Problem:
     """A linear cart with two forces, a quadratic cost and one hard equality: "mixed" (the
     forces' difference tied to the speed: rows in the state and the inputs), "state" (the
-    speed held at 0.2, kept from x_1 on), "first" (that and a mixed row on stage 0 only) or
-    none ("free"). Linear-quadratic with linear
-    rows, so one Newton step of the Riccati sweep is the exact optimum."""
+    speed held at 0.2 times the reference, kept from x_1 on), "first" (that and a mixed row
+    on stage 0 only) or none ("free"). Linear-quadratic with linear rows, so one Newton step
+    of the Riccati sweep is the exact optimum."""
     ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=6)
     x, v = ocp.states(["x", "v"])
     lo, hi = (-3.0, 3.0) if bounded else (-np.inf, np.inf)
@@ -37,8 +37,8 @@ def linear_cart(kind: str, bounded: bool = False) -> Problem:
     ocp.tracking_error("x", "x", "xd")
     if kind == "mixed":
         ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
-    elif kind == "state":
-        ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
+    elif kind == "state":  # with a reference: the next stage's
+        ocp.constrain(v - 0.2 * xd, 0.0, 0.0, name="cruise", barrier=1.0)
     elif kind == "first":  # the state row on every stage and a mixed one on stage 0
         ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
         ocp.constrain(a - 2 * b + x, 0.5, 0.5, name="kick", stage="first", barrier=1.0)
@@ -114,7 +114,6 @@ def _cart_with(expr_of, lower=0.0, upper=0.0, **kwargs):
 
 @pytest.mark.parametrize("expr_of,kwargs,message", [
     (lambda pr: pr.x_sym[0] - 1.0, {}, "relative degree above one"),
-    (lambda pr: pr.x_sym[1] - pr.ref_sym[0], {}, "on states alone may not use references"),
     (lambda pr: pr.x_sym[1], {"stage": "terminal"}, "hard terminal equality is not taken"),
     (lambda pr: ca.vertcat(pr.u_sym[0], pr.u_sym[0] + pr.x_sym[1], pr.u_sym[1]), {},
      "3 rows on every stage, more than the 2 inputs"),

@@ -470,6 +470,13 @@ class OcpFunctions:
         riccati_backward_vector."""
         return self._riccati_functions(hessian, factors)[1]
 
+    @property
+    def state_equality_rows(self) -> bool:
+        """Whether the Riccati stage functions take the next stage's predicted state and
+        reference (x_ahead, ref_ahead): the rows of hard equalities on states alone."""
+        return any(constraints.on_states_only(self.problem, c)
+                   for c in constraints.hard_equalities(self.problem))
+
     def riccati_backward_first(self, hessian: str = "gauss_newton",
                                factors: bool = False) -> ca.Function | None:
         """riccati_backward of stage 0 where first-stage constraints add to its cost."""
@@ -513,9 +520,14 @@ class OcpFunctions:
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
 
+        # a state equality's rows are taken at the next stage's predicted state and reference
+        # (x_{i+1} = x_i + dtau Phi of the same linearization), inputs of the stage function
+        ahead = bool(self.state_equality_rows)
+        x_ahead, p_ahead = ca.SX.sym("x_next", nx), ca.SX.sym("ref_next", pr.nref)
+
         def equality_rows(stages):
             """(Cx, Cu, c) of the hard equalities on the stage: a mixed one by its own
-            Jacobians, a state one at x_next by its Jacobian there times A and B."""
+            Jacobians, a state one at x_{i+1} by its Jacobian there times A and B."""
             mixed = [c for c in constraints.hard_equalities(pr, stages)
                      if not constraints.on_states_only(pr, c)]
             state = [c for c in constraints.hard_equalities(pr, stages)
@@ -526,13 +538,13 @@ class OcpFunctions:
                 Cx.append(ca.jacobian(g, x))
                 Cu.append(ca.jacobian(g, u))
                 vals.append(g)
-            if state:
-                x_next = x + dtau * self.increment(x, u, p, dtau, th)
+            if state:  # at the next stage's predicted state and reference
                 g = ca.vertcat(*[c.expr - ca.DM(list(c.lower)) for c in state])
-                D = ca.substitute(ca.jacobian(g, x), x, x_next)
+                g = ca.substitute([g], [x, p], [x_ahead, p_ahead])[0]
+                D = ca.jacobian(g, x_ahead)
                 Cx.append(ca.mtimes(D, A))
                 Cu.append(ca.mtimes(D, B))
-                vals.append(ca.substitute(g, x, x_next))
+                vals.append(g)
             if not vals:
                 return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
             return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
@@ -567,10 +579,12 @@ class OcpFunctions:
             if factors:
                 outs.append(ca.densify(pack_factor(L, d)))
                 names.append("LD")
+            extra = [x_ahead, p_ahead] if ahead else []
             return ca.Function(name,
-                               [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r], outs,
-                               ["x", "u", "p", "dtau", "params", "weights", "lam", "A", "B",
-                                "P_next", "p_next", "Sigma", "r"], names, {"cse": True})
+                               [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r] + extra,
+                               outs, ["x", "u", "p", "dtau", "params", "weights", "lam", "A",
+                                      "B", "P_next", "p_next", "Sigma", "r"]
+                               + ["x_ahead", "ref_ahead"][:len(extra)], names, {"cse": True})
 
         name = pr.name
         G = convexified(pr.terminal_cost, x, 0, ("terminal",))

@@ -222,11 +222,6 @@ def _hard_equalities(pr: Problem) -> None:
                 f"{where}: a hard terminal equality is not taken (no input acts on x_N "
                 "alone); a hard path equality on states holds on x_1..x_N, or declare it soft "
                 "with a weight")
-        if not ca.depends_on(c.expr, pr.u_sym) and ca.depends_on(c.expr, pr.ref_sym):
-            raise ProblemError(
-                f"{where}: a hard equality on states alone may not use references (it is kept "
-                "at the next stage's state); write it with an input or declare it soft with a "
-                "weight")
         uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
         if any(uses_inputs) and not all(uses_inputs):
             raise ProblemError(

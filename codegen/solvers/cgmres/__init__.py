@@ -194,6 +194,7 @@ class CgmresFamily(SolverFamily):
             "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
             "equalities": ocp.equality_l1 is not None,
+            "state_equalities": ocp.state_equality_rows,
             "first_stage": ocp.first_stage_cost is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nfactor": problem.nu * (problem.nu + 1) // 2,

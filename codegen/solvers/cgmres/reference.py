@@ -512,11 +512,13 @@ class CGMRESController:
         K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
             backward = self._backward_first if i == 0 else self._backward
+            ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 2) * nr]) \
+                if self.ocp.state_equality_rows else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
                            P[i * nr:(i + 1) * nr], dtau, self.params, self.weights,
                            L[i * nx:(i + 1) * nx], Anz[i * na:(i + 1) * na],
                            Bnz[i * nb:(i + 1) * nb], Pp, pv, Sigma[i * nu:(i + 1) * nu],
-                           r[i * nu:(i + 1) * nu])
+                           r[i * nu:(i + 1) * nu], *ahead)
             outs = [np.array(o).ravel() for o in out]
             Pp, pv, K[i], k[i] = outs[:4]
             LD[i] = outs[4] if len(outs) > 4 else None  # the factor, for chord steps
