@@ -20,13 +20,13 @@ from conftest import EXAMPLES, compilers
 from test_problem_matrix import _compile
 
 
-def linear_cart(kind: str, bounded: bool = False) -> Problem:
+def linear_cart(kind: str, bounded: bool = False, horizon: int = 6) -> Problem:
     """A linear cart with two forces, a quadratic cost and one hard equality: "mixed" (the
     forces' difference tied to the speed: rows in the state and the inputs), "state" (the
     speed held at 0.2 times the reference, kept from x_1 on), "first" (that and a mixed row
-    on stage 0 only) or none ("free"). Linear-quadratic with linear rows, so one Newton step
+    on stage 0 only), "terminal" (the speed at x_N, and the mixed row) or none ("free"). Linear-quadratic with linear rows, so one Newton step
     of the Riccati sweep is the exact optimum."""
-    ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=6)
+    ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=horizon)
     x, v = ocp.states(["x", "v"])
     lo, hi = (-3.0, 3.0) if bounded else (-np.inf, np.inf)
     a, b = ocp.inputs(["a", "b"], lo, hi)
@@ -39,6 +39,9 @@ def linear_cart(kind: str, bounded: bool = False) -> Problem:
         ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
     elif kind == "state":  # with a reference: the next stage's
         ocp.constrain(v - 0.2 * xd, 0.0, 0.0, name="cruise", barrier=1.0)
+    elif kind == "terminal":  # the speed at the end of the horizon, and a mixed row
+        ocp.constrain(v, 0.3, 0.3, name="arrive", stage="terminal", barrier=1.0)
+        ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
     elif kind == "first":  # the state row on every stage and a mixed one on stage 0
         ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
         ocp.constrain(a - 2 * b + x, 0.5, 0.5, name="kick", stage="first", barrier=1.0)
@@ -48,11 +51,12 @@ def linear_cart(kind: str, bounded: bool = False) -> Problem:
 
 
 @pytest.mark.fast
-@pytest.mark.parametrize("kind", ["mixed", "state", "first"])
-def test_riccati_step_is_the_equality_constrained_optimum(kind):
+@pytest.mark.parametrize("kind,horizon", [("mixed", 6), ("state", 6), ("first", 6),
+                                          ("terminal", 6), ("terminal", 1)])
+def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
     """The init's Newton steps of an LQ problem land on IPOPT's optimum of the same OCP with
     the equality as a constraint, and the plan keeps the equality on every stage."""
-    pr = linear_cart(kind)
+    pr = linear_cart(kind, horizon=horizon)
     ocp = OcpFunctions(pr)
     fam = solver_family("cgmres")
     ctl = fam.controller(pr, fam.options_for(pr), ocp, pr.scenario("step"))
@@ -67,6 +71,8 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind):
     U = ctl.U.reshape(-1, 2)
     if kind == "mixed":
         rows = U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1]
+    elif kind == "terminal":
+        rows = np.append(U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1], X[-1, 1] - 0.3)
     else:
         rows = X[1:, 1] - 0.2  # from x_1 on
     if kind == "first":
@@ -99,22 +105,38 @@ def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario)
         assert predicted["median"] < 1e-9 and predicted["max"] < 1e-4
 
 
-def test_hard_equality_compiles_warning_free(tmp_path):
-    gen = generate(linear_cart("mixed", bounded=True), tmp_path / "gen", solver="cgmres")
+@pytest.mark.parametrize("kind", ["mixed", "terminal"])
+def test_hard_equality_compiles_warning_free(tmp_path, kind):
+    gen = generate(linear_cart(kind, bounded=True), tmp_path / "gen", solver="cgmres")
     for cc in compilers():
         _compile(gen.path, cc)
-    _compile(gen.path, compilers()[0], ["-DEQ_MIXED_SINGLE_PRECISION"])
+    _compile(gen.path, compilers()[0], [f"-DEQ_{kind.upper()}_SINGLE_PRECISION"])
 
 
-def _cart_with(expr_of, lower=0.0, upper=0.0, **kwargs):
+@pytest.mark.parametrize("horizon", [6, 1])
+def test_terminal_equality_c_agrees_with_python(build_root, horizon):
+    """Stage N-1's own Riccati function (stage 0's at N = 1) in the C: replay and closed
+    loop against the Python reference, the end speed kept on every prediction."""
+    report = verify(linear_cart("terminal", bounded=True, horizon=horizon), root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    assert report["closed_loop_checked"]
+
+
+def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, **kwargs):
     pr = linear_cart("free")
+    if extra:  # two rows on every stage already
+        pr.constrain(ca.vertcat(pr.u_sym[0] - pr.u_sym[1], pr.u_sym[0] + pr.x_sym[1]), 0.0, 0.0,
+                     name="two")
     pr.constrain(expr_of(pr), lower, upper, name="bad", **kwargs)
     return pr
 
 
 @pytest.mark.parametrize("expr_of,kwargs,message", [
     (lambda pr: pr.x_sym[0] - 1.0, {}, "relative degree above one"),
-    (lambda pr: pr.x_sym[1], {"stage": "terminal"}, "hard terminal equality is not taken"),
+    (lambda pr: pr.x_sym[0], {"stage": "terminal"}, "relative degree above one"),
+    (lambda pr: pr.x_sym[1] + pr.x_sym[0], {"stage": "terminal", "extra": True},
+     "3 rows on the last stage, more than the 2 inputs"),
     (lambda pr: ca.vertcat(pr.u_sym[0], pr.u_sym[0] + pr.x_sym[1], pr.u_sym[1]), {},
      "3 rows on every stage, more than the 2 inputs"),
     (lambda pr: ca.vertcat(pr.u_sym[0] + pr.x_sym[1], 2 * pr.u_sym[0]), {},

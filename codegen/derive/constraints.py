@@ -158,7 +158,7 @@ def along(problem: Problem, c: Constraint, xs, us, ps, th) -> list:
     predicted states xs (x_0..x_N), the stage inputs us and the stage references ps."""
     g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
                     [c.expr])
-    shifted = c.is_hard_equality and on_states_only(problem, c)
+    shifted = c.is_hard_equality and c.stage != "terminal" and on_states_only(problem, c)
     return [(i, g(xs[i], us[j], ps[i], th)) for i, j in stage_indices(c, len(us), shifted)]
 
 

@@ -479,8 +479,17 @@ class OcpFunctions:
 
     def riccati_backward_first(self, hessian: str = "gauss_newton",
                                factors: bool = False) -> ca.Function | None:
-        """riccati_backward of stage 0 where first-stage constraints add to its cost."""
+        """riccati_backward of stage 0 where first-stage constraints add to its cost or its
+        rows (at N = 1 also the terminal equalities' rows); None where stage 0 is like the
+        others."""
         return self._riccati_functions(hessian, factors)[2]
+
+    def riccati_backward_last(self, hessian: str = "gauss_newton",
+                              factors: bool = False) -> ca.Function | None:
+        """riccati_backward of stage N-1 with the rows of the terminal hard equalities (kept
+        at x_N, one step ahead, like a state equality on the path); None without them or at
+        N = 1 (stage 0's function has them)."""
+        return self._riccati_functions(hessian, factors)[3]
 
     def _riccati_functions(self, hessian: str, factors: bool = False):
         cache = self.__dict__.setdefault("_riccati_cache", {})
@@ -549,7 +558,9 @@ class OcpFunctions:
                 return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
             return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
 
-        def backward(name, stages):
+        def backward(name, stages, rows):
+            """The stage function whose cost takes the constraint terms of `stages` and whose
+            equality rows are those of the hard equalities on `rows`."""
             hess = convexified(pr.stage_cost, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
             BP = ca.mtimes(B.T, Pm)
@@ -557,7 +568,7 @@ class OcpFunctions:
             Rux = S.T + ca.mtimes(BP, A)
             rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
             L, d = ldl_factor(Ruu)
-            Cx, Cu, c = equality_rows(stages)
+            Cx, Cu, c = equality_rows(rows)
             if c.numel() == 0:
                 sol = ldl_apply(L, d, rhs)
                 K, k = -sol[:, :nx], -sol[:, nx]
@@ -591,9 +602,14 @@ class OcpFunctions:
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
-        first_fn = None if self.first_stage_cost is None else \
-            backward(f"{name}_riccati_backward_first", ("path", "first"))
-        return terminal, backward(f"{name}_riccati_backward", ("path",)), first_fn
+        ends = ("terminal",) if constraints.hard_equalities(pr, ("terminal",)) else ()
+        first_rows = ("path", "first") + (ends if self.N == 1 else ())
+        first_fn = None if self.first_stage_cost is None and first_rows == ("path", "first") \
+            else backward(f"{name}_riccati_backward_first", ("path", "first"), first_rows)
+        last_fn = backward(f"{name}_riccati_backward_last", ("path",), ("path",) + ends) \
+            if ends and self.N > 1 else None
+        return (terminal, backward(f"{name}_riccati_backward", ("path",), ("path",)), first_fn,
+                last_fn)
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:

@@ -213,15 +213,11 @@ def equality_rows(pr: Problem, c) -> ca.SX:
 def _hard_equalities(pr: Problem) -> None:
     """Hard equalities are solved stage by stage by the Riccati sweep: each stage's rows must
     be solvable for its inputs (no more rows than inputs, full structural rank in the
-    inputs), so a state equality must reach the inputs within one step."""
+    inputs), so a state equality (and a terminal one, kept at x_N from stage N-1) must reach
+    the inputs within one step."""
     hard = [c for c in pr.general_constraints if c.is_hard_equality]
     for c in hard:
         where = f"constraint {c.name!r}"
-        if c.stage == "terminal":
-            raise ProblemError(
-                f"{where}: a hard terminal equality is not taken (no input acts on x_N "
-                "alone); a hard path equality on states holds on x_1..x_N, or declare it soft "
-                "with a weight")
         uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
         if any(uses_inputs) and not all(uses_inputs):
             raise ProblemError(
@@ -234,7 +230,13 @@ def _hard_equalities(pr: Problem) -> None:
                     f"{where}" + (f" entry {k}" if c.size > 1 else "") + ": hard, on states "
                     "that no input moves within one step (relative degree above one); "
                     "constrain its rate instead, or declare it soft with a weight")
-    for stages, label in ((("path",), "every stage"), (("path", "first"), "the first stage")):
+    # the rows of each stage function: every stage, stage 0, stage N-1 (the terminal ones,
+    # kept at x_N one step ahead), and at N = 1 all on stage 0
+    sets = [(("path",), "every stage"), (("path", "first"), "the first stage"),
+            (("path", "terminal"), "the last stage")]
+    if pr.N == 1:
+        sets.append((("path", "first", "terminal"), "the only stage"))
+    for stages, label in sets:
         rows = [equality_rows(pr, c) for c in hard if c.stage in stages]
         if not rows:
             continue

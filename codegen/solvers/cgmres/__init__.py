@@ -103,9 +103,12 @@ class CgmresFamily(SolverFamily):
             if gn > full:
                 calls.update({f"{p}_residual_cost": gn - full,
                               f"{p}_riccati_backward_vector": (gn - full) * N})
-            if of_stage(problem, "first"):
+            ends = bool(hard_equalities(problem, ("terminal",)))
+            own = {"first": bool(of_stage(problem, "first")) or (ends and N == 1),
+                   "last": ends and N > 1}  # stage 0's and stage N-1's own functions
+            for end in (e for e, has in own.items() if has):
                 calls[f"{p}_riccati_backward"] -= full
-                calls[f"{p}_riccati_backward_first"] = full
+                calls[f"{p}_riccati_backward_{end}"] = full
         else:
             calls[f"{p}_residual"] = options.evals_per_update
         if options.stagewise:  # each pass over the horizon: N stage calls and the terminal
@@ -156,8 +159,9 @@ class CgmresFamily(SolverFamily):
             if reuse:
                 functions += [] if options.stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)
-            if ocp.riccati_backward_first(options.hessian, reuse) is not None:
-                functions.append(ocp.riccati_backward_first(options.hessian, reuse))
+            for end in (ocp.riccati_backward_first, ocp.riccati_backward_last):
+                if end(options.hessian, reuse) is not None:
+                    functions.append(end(options.hessian, reuse))
         if ocp.violation is not None:
             functions.append(ocp.violation)
         if ocp.equality_l1 is not None:
@@ -188,6 +192,7 @@ class CgmresFamily(SolverFamily):
             {"name": "T_F", "value": problem.N * problem.prediction_step, "integer": False,
              "doc": "prediction horizon length N * step (s)"}]
         spA, spB = ocp.jacobian_sparsity
+        gn = options.step == "gauss_newton"
         return {
             "gauss_newton": options.step == "gauss_newton",
             "constraint_pull": self._pulls(options, ocp),
@@ -195,7 +200,8 @@ class CgmresFamily(SolverFamily):
             "constraints": ocp.violation is not None,
             "equalities": ocp.equality_l1 is not None,
             "state_equalities": ocp.state_equality_rows,
-            "first_stage": ocp.first_stage_cost is not None,
+            "first_stage": gn and ocp.riccati_backward_first(options.hessian) is not None,
+            "last_stage": gn and ocp.riccati_backward_last(options.hessian) is not None,
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nfactor": problem.nu * (problem.nu + 1) // 2,
             "barrier_chunk": barrier_chunk(problem, options.margin)

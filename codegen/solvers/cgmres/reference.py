@@ -71,6 +71,8 @@ class CGMRESController:
             self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
             self._backward_first = evaluator(
                 self.ocp.riccati_backward_first(options.hessian, reuse)) or self._backward
+            self._backward_last = evaluator(
+                self.ocp.riccati_backward_last(options.hessian, reuse)) or self._backward
             self._forward = evaluator(self.ocp.riccati_forward)
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
                 if reuse else None
@@ -511,7 +513,8 @@ class CGMRESController:
         pv = np.zeros(nx)
         K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
-            backward = self._backward_first if i == 0 else self._backward
+            backward = self._backward_first if i == 0 else \
+                self._backward_last if i == N - 1 else self._backward
             ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 2) * nr]) \
                 if self.ocp.state_equality_rows else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
