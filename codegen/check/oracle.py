@@ -346,8 +346,9 @@ def quality(generated, settings, run, bounds: str = "barrier", progress=None) ->
     oracle_run = simulate(pr, oracle, settings, ocp,
                           progress=(lambda k, n: progress(k, n + steps)) if progress else None)
     seconds = np.array([s.seconds for s in oracle.solutions])
-    sub = suboptimality(pr, ocp, run, ocp.reference(generated.scenario, f"{pr.name}_subopt_ref"),
-                        bounds, **generated.family.oracle_settings(generated.options),
+    reference = ocp.reference(generated.scenario, f"{pr.name}_subopt_ref")
+    ocp_settings = generated.family.oracle_settings(generated.options)
+    sub = suboptimality(pr, ocp, run, reference, bounds, **ocp_settings,
                         progress=(lambda k, n: progress(steps + k, 2 * steps)) if progress
                         else None)
     return {
@@ -359,9 +360,8 @@ def quality(generated, settings, run, bounds: str = "barrier", progress=None) ->
                                   "max_s": float(seconds.max())},
         "suboptimality": sub,
         "max_bound_violation": bound_violation(pr, run),
-        "predicted_violation": predicted_violation(
-            pr, ocp, run, ocp.reference(generated.scenario, f"{pr.name}_subopt_ref"),
-            generated.family.oracle_settings(generated.options)["horizon_alpha"]),
+        "predicted_violation": predicted_violation(pr, ocp, run, reference,
+                                                   ocp_settings["horizon_alpha"]),
         "oracle_max_constraint_violation": constraint_violation(pr, oracle_run),
         "_oracle_run": oracle_run,
     }

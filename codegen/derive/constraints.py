@@ -122,6 +122,15 @@ def on_states_only(problem: Problem, c: Constraint) -> bool:
     return not ca.depends_on(c.expr, problem.u_sym)
 
 
+def own_stage_functions(problem: Problem) -> dict:
+    """Which ends of the horizon get a Riccati stage function of their own: stage 0 where
+    first-stage constraints add to its cost or rows (at N = 1 also where terminal equalities
+    add rows: stage 0 is the last), stage N-1 where terminal equalities add rows (N > 1)."""
+    ends = bool(hard_equalities(problem, ("terminal",)))
+    return {"first": bool(of_stage(problem, "first")) or (ends and problem.N == 1),
+            "last": ends and problem.N > 1}
+
+
 def equality_l1(problem: Problem, xs, us, ps, th) -> ca.SX:
     """sum over the stages of each hard equality of boundary_slope * |c - value|: the merit
     the line search adds (times dtau) to the cost, so that a step that gains feasibility at

@@ -470,7 +470,7 @@ class OcpFunctions:
         riccati_backward_vector."""
         return self._riccati_functions(hessian, factors)[1]
 
-    @property
+    @cached_property
     def state_equality_rows(self) -> bool:
         """Whether the Riccati stage functions take the next stage's predicted state and
         reference (x_ahead, ref_ahead): the rows of hard equalities on states alone."""
@@ -602,12 +602,13 @@ class OcpFunctions:
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
+        own = constraints.own_stage_functions(pr)
         ends = ("terminal",) if constraints.hard_equalities(pr, ("terminal",)) else ()
-        first_rows = ("path", "first") + (ends if self.N == 1 else ())
-        first_fn = None if self.first_stage_cost is None and first_rows == ("path", "first") \
-            else backward(f"{name}_riccati_backward_first", ("path", "first"), first_rows)
+        first_fn = backward(f"{name}_riccati_backward_first", ("path", "first"),
+                            ("path", "first") + (ends if self.N == 1 else ())) \
+            if own["first"] else None
         last_fn = backward(f"{name}_riccati_backward_last", ("path",), ("path",) + ends) \
-            if ends and self.N > 1 else None
+            if own["last"] else None
         return (terminal, backward(f"{name}_riccati_backward", ("path",), ("path",)), first_fn,
                 last_fn)
 

@@ -201,7 +201,7 @@ def _constraints(pr: Problem) -> None:
     _hard_equalities(pr)
 
 
-def equality_rows(pr: Problem, c) -> ca.SX:
+def _input_rows(pr: Problem, c) -> ca.SX:
     """The rows a hard equality puts on a stage's inputs: its expression if it uses an input,
     else (a state equality, kept from x_1 on) its rate along the model, whose dependence on
     the inputs is that of c(x_next) (relative degree one)."""
@@ -223,7 +223,7 @@ def _hard_equalities(pr: Problem) -> None:
             raise ProblemError(
                 f"{where}: hard, with entries on states alone and entries on inputs (kept at "
                 "different stages); declare the state entries as a constraint of their own")
-        rows = equality_rows(pr, c)
+        rows = _input_rows(pr, c)
         for k in range(c.size):
             if not ca.depends_on(rows[k], pr.u_sym):
                 raise ProblemError(
@@ -237,7 +237,7 @@ def _hard_equalities(pr: Problem) -> None:
     if pr.N == 1:
         sets.append((("path", "first", "terminal"), "the only stage"))
     for stages, label in sets:
-        rows = [equality_rows(pr, c) for c in hard if c.stage in stages]
+        rows = [_input_rows(pr, c) for c in hard if c.stage in stages]
         if not rows:
             continue
         E = ca.vertcat(*rows)

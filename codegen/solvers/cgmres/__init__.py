@@ -5,7 +5,7 @@ continuation step by forward-difference GMRES, optionally a Newton corrector. Pr
 
 from __future__ import annotations
 
-from ...derive.constraints import hard_equalities, of_stage
+from ...derive.constraints import hard_equalities, own_stage_functions
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -103,10 +103,8 @@ class CgmresFamily(SolverFamily):
             if gn > full:
                 calls.update({f"{p}_residual_cost": gn - full,
                               f"{p}_riccati_backward_vector": (gn - full) * N})
-            ends = bool(hard_equalities(problem, ("terminal",)))
-            own = {"first": bool(of_stage(problem, "first")) or (ends and N == 1),
-                   "last": ends and N > 1}  # stage 0's and stage N-1's own functions
-            for end in (e for e, has in own.items() if has):
+            # stage 0's and stage N-1's own functions
+            for end in (e for e, has in own_stage_functions(problem).items() if has):
                 calls[f"{p}_riccati_backward"] -= full
                 calls[f"{p}_riccati_backward_{end}"] = full
         else:

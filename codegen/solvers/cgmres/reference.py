@@ -74,6 +74,7 @@ class CGMRESController:
             self._backward_last = evaluator(
                 self.ocp.riccati_backward_last(options.hessian, reuse)) or self._backward
             self._forward = evaluator(self.ocp.riccati_forward)
+            self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
                 if reuse else None
         self._equality_l1 = evaluator(self.ocp.equality_l1)
@@ -516,7 +517,7 @@ class CGMRESController:
             backward = self._backward_first if i == 0 else \
                 self._backward_last if i == N - 1 else self._backward
             ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 2) * nr]) \
-                if self.ocp.state_equality_rows else ()
+                if self._ahead else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
                            P[i * nr:(i + 1) * nr], dtau, self.params, self.weights,
                            L[i * nx:(i + 1) * nx], Anz[i * na:(i + 1) * na],
