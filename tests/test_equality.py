@@ -20,12 +20,15 @@ from conftest import EXAMPLES, compilers
 from test_problem_matrix import _compile
 
 
-def linear_cart(kind: str, bounded: bool = False, horizon: int = 6) -> Problem:
+def linear_cart(kind: str, bounded: bool = False, horizon: int = 6,
+                target: float = 1.0) -> Problem:
     """A linear cart with two forces, a quadratic cost and one hard equality: "mixed" (the
     forces' difference tied to the speed: rows in the state and the inputs), "state" (the
     speed held at 0.2 times the reference, kept from x_1 on), "first" (that and a mixed row
-    on stage 0 only), "terminal" (the speed at x_N, and the mixed row) or none ("free"). Linear-quadratic with linear rows, so one Newton step
-    of the Riccati sweep is the exact optimum."""
+    on stage 0 only), "terminal" (the speed at x_N, and the mixed row), "dock" (at x_N the
+    position on the reference, relative degree two: kept on stage N-2, and the speed zero) or
+    none ("free"). Linear-quadratic with linear rows, so one Newton step of the Riccati sweep
+    is the exact optimum."""
     ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=horizon)
     x, v = ocp.states(["x", "v"])
     lo, hi = (-3.0, 3.0) if bounded else (-np.inf, np.inf)
@@ -42,17 +45,21 @@ def linear_cart(kind: str, bounded: bool = False, horizon: int = 6) -> Problem:
     elif kind == "terminal":  # the speed at the end of the horizon, and a mixed row
         ocp.constrain(v, 0.3, 0.3, name="arrive", stage="terminal", barrier=1.0)
         ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
+    elif kind == "dock":  # stop on the reference: rows on stages N-2 and N-1
+        ocp.constrain(x - xd, 0.0, 0.0, name="dock", stage="terminal", barrier=1.0)
+        ocp.constrain(v, 0.0, 0.0, name="stop", stage="terminal", barrier=1.0)
     elif kind == "first":  # the state row on every stage and a mixed one on stage 0
         ocp.constrain(v, 0.2, 0.2, name="cruise", barrier=1.0)
         ocp.constrain(a - 2 * b + x, 0.5, 0.5, name="kick", stage="first", barrier=1.0)
     ocp.solver_options["residual_bound"] = 0.0
-    ocp.add_scenario(Scenario("step", lambda t: [1.0], [0.0, 0.0], 3.0))
+    ocp.add_scenario(Scenario("step", lambda t: [target], [0.0, 0.0], 3.0))
     return ocp
 
 
 @pytest.mark.fast
 @pytest.mark.parametrize("kind,horizon", [("mixed", 6), ("state", 6), ("first", 6),
-                                          ("terminal", 6), ("terminal", 1)])
+                                          ("terminal", 6), ("terminal", 1), ("dock", 6),
+                                          ("dock", 2)])
 def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
     """The init's Newton steps of an LQ problem land on IPOPT's optimum of the same OCP with
     the equality as a constraint, and the plan keeps the equality on every stage."""
@@ -73,6 +80,8 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
         rows = U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1]
     elif kind == "terminal":
         rows = np.append(U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1], X[-1, 1] - 0.3)
+    elif kind == "dock":
+        rows = np.array([X[-1, 0] - P[-1], X[-1, 1]])
     else:
         rows = X[1:, 1] - 0.2  # from x_1 on
     if kind == "first":
@@ -113,18 +122,21 @@ def test_hard_equality_compiles_warning_free(tmp_path, kind):
     _compile(gen.path, compilers()[0], [f"-DEQ_{kind.upper()}_SINGLE_PRECISION"])
 
 
-@pytest.mark.parametrize("horizon", [6, 1])
-def test_terminal_equality_c_agrees_with_python(build_root, horizon):
-    """Stage N-1's own Riccati function (stage 0's at N = 1) in the C: replay and closed
-    loop against the Python reference, the end speed kept on every prediction."""
-    report = verify(linear_cart("terminal", bounded=True, horizon=horizon), root=build_root)
+@pytest.mark.parametrize("kind,horizon,bounded", [("terminal", 6, True), ("terminal", 1, True),
+                                                  ("dock", 6, True), ("dock", 2, False)])
+def test_terminal_equality_c_agrees_with_python(build_root, kind, horizon, bounded):
+    """Stage N-1's own Riccati function (stage 0's at N = 1), and stage N-2's for the
+    position of relative degree two, in the C: replay and closed loop against the Python
+    reference (the dock within reach of the bounded forces, 0.2 m in 0.6 s)."""
+    report = verify(linear_cart(kind, bounded=bounded, horizon=horizon, target=0.2),
+                    root=build_root)
     assert report["passed"], report["failures"]
     assert report["max_rel_step_dev"] <= 1e-8
     assert report["closed_loop_checked"]
 
 
-def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, **kwargs):
-    pr = linear_cart("free")
+def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, horizon=6, **kwargs):
+    pr = linear_cart("free", horizon=horizon)
     if extra:  # two rows on every stage already
         pr.constrain(ca.vertcat(pr.u_sym[0] - pr.u_sym[1], pr.u_sym[0] + pr.x_sym[1]), 0.0, 0.0,
                      name="two")
@@ -134,7 +146,9 @@ def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, **kwargs):
 
 @pytest.mark.parametrize("expr_of,kwargs,message", [
     (lambda pr: pr.x_sym[0] - 1.0, {}, "relative degree above one"),
-    (lambda pr: pr.x_sym[0], {"stage": "terminal"}, "relative degree above one"),
+    (lambda pr: pr.x_sym[0], {"stage": "terminal", "horizon": 1}, "relative degree above N = 1"),
+    (lambda pr: pr.x_sym[0], {"stage": "terminal", "extra": True},
+     "3 rows on stage N - 2, more than the 2 inputs"),
     (lambda pr: pr.x_sym[1] + pr.x_sym[0], {"stage": "terminal", "extra": True},
      "3 rows on the last stage, more than the 2 inputs"),
     (lambda pr: ca.vertcat(pr.u_sym[0], pr.u_sym[0] + pr.x_sym[1], pr.u_sym[1]), {},

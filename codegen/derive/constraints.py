@@ -122,13 +122,43 @@ def on_states_only(problem: Problem, c: Constraint) -> bool:
     return not ca.depends_on(c.expr, problem.u_sym)
 
 
-def own_stage_functions(problem: Problem) -> dict:
-    """Which ends of the horizon get a Riccati stage function of their own: stage 0 where
-    first-stage constraints add to its cost or rows (at N = 1 also where terminal equalities
-    add rows: stage 0 is the last), stage N-1 where terminal equalities add rows (N > 1)."""
-    ends = bool(hard_equalities(problem, ("terminal",)))
-    return {"first": bool(of_stage(problem, "first")) or (ends and problem.N == 1),
-            "last": ends and problem.N > 1}
+def terminal_rows(problem: Problem, c: Constraint, step: ca.Function, k: int, x: ca.SX,
+                  refs: ca.SX, th: ca.SX, dtau: ca.SX, us: list | None = None) -> ca.SX:
+    """c - value of a terminal equality, c(x_N, ref_N), as an expression of x = x_{N-k+1}
+    (k = 1: x_N itself) through k - 1 steps of the model x + dtau step(x, u, ref, dtau,
+    params), refs the k references ref_{N-k+1}..ref_N stacked, us the k - 1 inputs of those
+    steps (zeros when omitted: rows of relative degree k do not depend on them)."""
+    nref, y = problem.nref, x
+    for j in range(k - 1):
+        u = us[j] if us is not None else ca.DM.zeros(problem.nu, 1)
+        y = y + dtau * step(y, u, refs[j * nref:(j + 1) * nref], dtau, th)
+    g = c.expr - ca.DM(list(c.lower))
+    return ca.substitute([g], [problem.x_sym, problem.ref_sym],
+                         [y, refs[(k - 1) * nref:k * nref]])[0]
+
+
+def terminal_degree(problem: Problem, c: Constraint, step: ca.Function) -> int | None:
+    """The relative degree of a terminal equality through the model's step: the fewest
+    stages back from x_N whose input moves it, at most the horizon (None: no input of the
+    horizon moves it). Its rows are kept on stage N - degree (ocp.riccati_stages)."""
+    nx, nu, nref = problem.nx, problem.nu, problem.nref
+    x, th, dtau = ca.SX.sym("x", nx), problem.param_sym, ca.SX.sym("dtau")
+    for k in range(1, min(problem.N, nx) + 1):  # structurally, a degree is at most nx
+        us = [ca.SX.sym(f"u{j}", nu) for j in range(k)]
+        g = terminal_rows(problem, c, step, k + 1, x, ca.SX.sym("refs", (k + 1) * nref), th,
+                          dtau, us)
+        if any(ca.depends_on(g, u) for u in us):
+            return k
+    return None
+
+
+def terminal_stage_rows(problem: Problem, c: Constraint, step: ca.Function,
+                        k: int) -> ca.SX:
+    """The rows of a terminal equality of relative degree k on its stage N - k, in the
+    problem's own x, u (references all ref, dtau 1): what validation checks for rank."""
+    refs = ca.repmat(problem.ref_sym, k + 1, 1)
+    return terminal_rows(problem, c, step, k + 1, problem.x_sym, refs, problem.param_sym,
+                         ca.DM(1.0), [problem.u_sym] + [ca.DM.zeros(problem.nu, 1)] * (k - 1))
 
 
 def equality_l1(problem: Problem, xs, us, ps, th) -> ca.SX:

@@ -477,19 +477,33 @@ class OcpFunctions:
         return any(constraints.on_states_only(self.problem, c)
                    for c in constraints.hard_equalities(self.problem))
 
-    def riccati_backward_first(self, hessian: str = "gauss_newton",
-                               factors: bool = False) -> ca.Function | None:
-        """riccati_backward of stage 0 where first-stage constraints add to its cost or its
-        rows (at N = 1 also the terminal equalities' rows); None where stage 0 is like the
-        others."""
-        return self._riccati_functions(hessian, factors)[2]
+    @cached_property
+    def terminal_degrees(self) -> dict[str, int]:
+        """The relative degree (through the model's step) of every hard terminal equality,
+        by name: its rows are kept on stage N - degree (validated: at most N)."""
+        pr = self.problem
+        return {c.name: constraints.terminal_degree(pr, c, self.increment)
+                for c in constraints.hard_equalities(pr, ("terminal",))}
 
-    def riccati_backward_last(self, hessian: str = "gauss_newton",
-                              factors: bool = False) -> ca.Function | None:
-        """riccati_backward of stage N-1 with the rows of the terminal hard equalities (kept
-        at x_N, one step ahead, like a state equality on the path); None without them or at
-        N = 1 (stage 0's function has them)."""
-        return self._riccati_functions(hessian, factors)[3]
+    @cached_property
+    def riccati_stages(self) -> dict[int, str]:
+        """The stages whose Riccati stage function is their own, with its name suffix: stage
+        0 ("first") where first-stage constraints add to its cost or rows, stage N - k
+        ("last" for k = 1, "last_k" else) where terminal equalities of relative degree k add
+        rows (stage 0's function where N - k = 0). The other stages share riccati_backward."""
+        own = {0: "first"} if constraints.of_stage(self.problem, "first") else {}
+        for k in sorted(set(self.terminal_degrees.values())):
+            own.setdefault(self.N - k, "first" if k == self.N else
+                           "last" if k == 1 else f"last_{k}")
+        return dict(sorted(own.items()))
+
+    def riccati_backward_own(self, hessian: str = "gauss_newton",
+                             factors: bool = False) -> dict[int, ca.Function]:
+        """riccati_backward of each stage of riccati_stages: the first-stage constraints'
+        terms and rows on stage 0, the rows of the terminal equalities of relative degree k on
+        stage N - k (at x_N through k - 1 steps of the model: their `ref_ahead` takes the k
+        references ref_{N-k+1}..ref_N)."""
+        return self._riccati_functions(hessian, factors)[2]
 
     def _riccati_functions(self, hessian: str, factors: bool = False):
         cache = self.__dict__.setdefault("_riccati_cache", {})
@@ -534,9 +548,11 @@ class OcpFunctions:
         ahead = bool(self.state_equality_rows)
         x_ahead, p_ahead = ca.SX.sym("x_next", nx), ca.SX.sym("ref_next", pr.nref)
 
-        def equality_rows(stages):
+        def equality_rows(stages, degree, p_more):
             """(Cx, Cu, c) of the hard equalities on the stage: a mixed one by its own
-            Jacobians, a state one at x_{i+1} by its Jacobian there times A and B."""
+            Jacobians, a state one at x_{i+1} by its Jacobian there times A and B, and the
+            terminal ones of relative degree `degree` at x_N as functions of x_{i+1} (the
+            references of the stages after i+1 in p_more)."""
             mixed = [c for c in constraints.hard_equalities(pr, stages)
                      if not constraints.on_states_only(pr, c)]
             state = [c for c in constraints.hard_equalities(pr, stages)
@@ -547,9 +563,14 @@ class OcpFunctions:
                 Cx.append(ca.jacobian(g, x))
                 Cu.append(ca.jacobian(g, u))
                 vals.append(g)
-            if state:  # at the next stage's predicted state and reference
-                g = ca.vertcat(*[c.expr - ca.DM(list(c.lower)) for c in state])
-                g = ca.substitute([g], [x, p], [x_ahead, p_ahead])[0]
+            ahead_rows = [ca.substitute([c.expr - ca.DM(list(c.lower))], [x, p],
+                                        [x_ahead, p_ahead])[0] for c in state]
+            ahead_rows += [constraints.terminal_rows(pr, c, self.increment, degree, x_ahead,
+                                                     ca.vertcat(p_ahead, p_more), th, dtau)
+                           for c in constraints.hard_equalities(pr, ("terminal",))
+                           if self.terminal_degrees[c.name] == degree]
+            if ahead_rows:  # at the next stage's predicted state and reference
+                g = ca.vertcat(*ahead_rows)
                 D = ca.jacobian(g, x_ahead)
                 Cx.append(ca.mtimes(D, A))
                 Cu.append(ca.mtimes(D, B))
@@ -558,9 +579,10 @@ class OcpFunctions:
                 return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
             return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
 
-        def backward(name, stages, rows):
+        def backward(name, stages, rows, degree=0):
             """The stage function whose cost takes the constraint terms of `stages` and whose
-            equality rows are those of the hard equalities on `rows`."""
+            equality rows are those of the hard equalities on `rows` and of the terminal ones
+            of relative degree `degree` (0: none)."""
             hess = convexified(pr.stage_cost, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
             BP = ca.mtimes(B.T, Pm)
@@ -568,7 +590,8 @@ class OcpFunctions:
             Rux = S.T + ca.mtimes(BP, A)
             rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
             L, d = ldl_factor(Ruu)
-            Cx, Cu, c = equality_rows(rows)
+            p_more = ca.SX.sym("ref_later", max(degree - 1, 0) * pr.nref)
+            Cx, Cu, c = equality_rows(rows, degree, p_more)
             if c.numel() == 0:
                 sol = ldl_apply(L, d, rhs)
                 K, k = -sol[:, :nx], -sol[:, nx]
@@ -590,7 +613,7 @@ class OcpFunctions:
             if factors:
                 outs.append(ca.densify(pack_factor(L, d)))
                 names.append("LD")
-            extra = [x_ahead, p_ahead] if ahead else []
+            extra = [x_ahead, ca.vertcat(p_ahead, p_more)] if ahead else []
             return ca.Function(name,
                                [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r] + extra,
                                outs, ["x", "u", "p", "dtau", "params", "weights", "lam", "A",
@@ -602,15 +625,13 @@ class OcpFunctions:
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
-        own = constraints.own_stage_functions(pr)
-        ends = ("terminal",) if constraints.hard_equalities(pr, ("terminal",)) else ()
-        first_fn = backward(f"{name}_riccati_backward_first", ("path", "first"),
-                            ("path", "first") + (ends if self.N == 1 else ())) \
-            if own["first"] else None
-        last_fn = backward(f"{name}_riccati_backward_last", ("path",), ("path",) + ends) \
-            if own["last"] else None
-        return (terminal, backward(f"{name}_riccati_backward", ("path",), ("path",)), first_fn,
-                last_fn)
+        own = {}
+        for i in self.riccati_stages:
+            stages = ("path", "first") if i == 0 else ("path",)
+            own[i] = backward(f"{name}_riccati_backward_{self.riccati_stages[i]}", stages,
+                              stages, self.N - i if self.N - i in self.terminal_degrees.values()
+                              else 0)
+        return terminal, backward(f"{name}_riccati_backward", ("path",), ("path",)), own
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:

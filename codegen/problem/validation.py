@@ -213,9 +213,17 @@ def _input_rows(pr: Problem, c) -> ca.SX:
 def _hard_equalities(pr: Problem) -> None:
     """Hard equalities are solved stage by stage by the Riccati sweep: each stage's rows must
     be solvable for its inputs (no more rows than inputs, full structural rank in the
-    inputs), so a state equality (and a terminal one, kept at x_N from stage N-1) must reach
-    the inputs within one step."""
+    inputs), so a state equality on the path must reach the inputs within one step, and a
+    terminal one within the horizon (its rows kept on stage N - k, k its relative degree
+    through the model's step)."""
+    from ..derive import constraints
+    from ..derive.ocp import OcpFunctions  # derive builds on problem: imported when called
+
     hard = [c for c in pr.general_constraints if c.is_hard_equality]
+    if not hard:
+        return
+    step = OcpFunctions(pr).increment
+    degrees = {}
     for c in hard:
         where = f"constraint {c.name!r}"
         uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
@@ -223,6 +231,14 @@ def _hard_equalities(pr: Problem) -> None:
             raise ProblemError(
                 f"{where}: hard, with entries on states alone and entries on inputs (kept at "
                 "different stages); declare the state entries as a constraint of their own")
+        if c.stage == "terminal":
+            degrees[c.name] = constraints.terminal_degree(pr, c, step)
+            if degrees[c.name] is None:
+                raise ProblemError(
+                    f"{where}: hard, at x_N, which no input of the horizon moves (relative "
+                    f"degree above N = {pr.N} through the model); lengthen the horizon, or "
+                    "declare it soft with a weight")
+            continue
         rows = _input_rows(pr, c)
         for k in range(c.size):
             if not ca.depends_on(rows[k], pr.u_sym):
@@ -230,18 +246,23 @@ def _hard_equalities(pr: Problem) -> None:
                     f"{where}" + (f" entry {k}" if c.size > 1 else "") + ": hard, on states "
                     "that no input moves within one step (relative degree above one); "
                     "constrain its rate instead, or declare it soft with a weight")
-    # the rows of each stage function: every stage, stage 0, stage N-1 (the terminal ones,
-    # kept at x_N one step ahead), and at N = 1 all on stage 0
-    sets = [(("path",), "every stage"), (("path", "first"), "the first stage"),
-            (("path", "terminal"), "the last stage")]
-    if pr.N == 1:
-        sets.append((("path", "first", "terminal"), "the only stage"))
-    for stages, label in sets:
+    # the rows of each stage function: every stage, stage 0, and stage N - k for the terminal
+    # equalities of relative degree k (at N - k = 0 with stage 0's)
+    ends = {pr.N - k for k in degrees.values()}
+    sets = [(("path",), None, "every stage")]
+    for i in sorted(ends | {0}):
+        label = ("the only stage" if pr.N == 1 else "the first stage") if i == 0 else \
+            "the last stage" if i == pr.N - 1 else f"stage N - {pr.N - i}"
+        sets.append(((("path", "first") if i == 0 else ("path",)), pr.N - i, label))
+    for stages, k, label in sets:
         rows = [_input_rows(pr, c) for c in hard if c.stage in stages]
+        rows += [constraints.terminal_stage_rows(pr, c, step, k) for c in hard
+                 if c.stage == "terminal" and degrees[c.name] == k]
         if not rows:
             continue
         E = ca.vertcat(*rows)
-        names = ", ".join(repr(c.name) for c in hard if c.stage in stages)
+        names = ", ".join(repr(c.name) for c in hard if c.stage in stages
+                          or c.stage == "terminal" and degrees[c.name] == k)
         if E.numel() > pr.nu:
             raise ProblemError(
                 f"hard equality constraints {names}: {E.numel()} rows on {label}, more than "

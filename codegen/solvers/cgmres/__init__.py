@@ -5,7 +5,8 @@ continuation step by forward-difference GMRES, optionally a Newton corrector. Pr
 
 from __future__ import annotations
 
-from ...derive.constraints import hard_equalities, own_stage_functions
+from ...derive import OcpFunctions
+from ...derive.constraints import hard_equalities
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -13,6 +14,16 @@ from .options import CGMRESOptions, barrier_chunk
 from .reference import BOTH, CGMRESController, bound_kind
 
 __all__ = ["FAMILY", "CGMRESOptions", "CGMRESController", "bound_kind", "BOTH"]
+
+
+def _own_stage_note(suffix: str) -> str:
+    """Why a stage has a Riccati function of its own (the comment of its call in the C)."""
+    if suffix == "first":
+        return "the first-stage constraints add to the cost or rows of stage 0"
+    if suffix == "last":
+        return "the terminal equalities' rows, kept at x_N"
+    k = suffix.removeprefix("last_")
+    return f"the rows of the terminal equalities of relative degree {k}, at x_N"
 
 
 class CgmresFamily(SolverFamily):
@@ -103,10 +114,9 @@ class CgmresFamily(SolverFamily):
             if gn > full:
                 calls.update({f"{p}_residual_cost": gn - full,
                               f"{p}_riccati_backward_vector": (gn - full) * N})
-            # stage 0's and stage N-1's own functions
-            for end in (e for e, has in own_stage_functions(problem).items() if has):
+            for suffix in OcpFunctions(problem).riccati_stages.values():  # their own functions
                 calls[f"{p}_riccati_backward"] -= full
-                calls[f"{p}_riccati_backward_{end}"] = full
+                calls[f"{p}_riccati_backward_{suffix}"] = full
         else:
             calls[f"{p}_residual"] = options.evals_per_update
         if options.stagewise:  # each pass over the horizon: N stage calls and the terminal
@@ -157,9 +167,7 @@ class CgmresFamily(SolverFamily):
             if reuse:
                 functions += [] if options.stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)
-            for end in (ocp.riccati_backward_first, ocp.riccati_backward_last):
-                if end(options.hessian, reuse) is not None:
-                    functions.append(end(options.hessian, reuse))
+            functions += list(ocp.riccati_backward_own(options.hessian, reuse).values())
         if ocp.violation is not None:
             functions.append(ocp.violation)
         if ocp.equality_l1 is not None:
@@ -198,8 +206,9 @@ class CgmresFamily(SolverFamily):
             "constraints": ocp.violation is not None,
             "equalities": ocp.equality_l1 is not None,
             "state_equalities": ocp.state_equality_rows,
-            "first_stage": gn and ocp.riccati_backward_first(options.hessian) is not None,
-            "last_stage": gn and ocp.riccati_backward_last(options.hessian) is not None,
+            "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,
+                            _own_stage_note(suffix))
+                           for i, suffix in ocp.riccati_stages.items()] if gn else [],
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nfactor": problem.nu * (problem.nu + 1) // 2,
             "barrier_chunk": barrier_chunk(problem, options.margin)

@@ -69,10 +69,11 @@ class CGMRESController:
             self._residual_cost = evaluator(self.ocp.residual_cost) if reuse else None
             self._terminal_hessian = evaluator(self.ocp.terminal_hessian(options.hessian))
             self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
-            self._backward_first = evaluator(
-                self.ocp.riccati_backward_first(options.hessian, reuse)) or self._backward
-            self._backward_last = evaluator(
-                self.ocp.riccati_backward_last(options.hessian, reuse)) or self._backward
+            # stage -> (its own function, the references its ref_ahead takes)
+            self._backward_own = {
+                i: (evaluator(f), f.numel_in("ref_ahead") // self.nref
+                    if self.nref and "ref_ahead" in f.name_in() else 1)
+                for i, f in self.ocp.riccati_backward_own(options.hessian, reuse).items()}
             self._forward = evaluator(self.ocp.riccati_forward)
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
@@ -514,9 +515,8 @@ class CGMRESController:
         pv = np.zeros(nx)
         K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
-            backward = self._backward_first if i == 0 else \
-                self._backward_last if i == N - 1 else self._backward
-            ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 2) * nr]) \
+            backward, refs = self._backward_own.get(i, (self._backward, 1))
+            ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 1 + refs) * nr]) \
                 if self._ahead else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
                            P[i * nr:(i + 1) * nr], dtau, self.params, self.weights,
