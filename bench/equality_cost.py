@@ -21,7 +21,7 @@ from codegen.solvers.cgmres.options import CONSTRAINED_BUDGET  # noqa: E402
 from codegen.studies.vehicles import instructions  # noqa: E402
 
 PAIRS = (("falcon_no_sway", "falcon_cgmres"), ("falcon_bow_thruster", "falcon_cgmres"),
-         ("quadrotor_no_yaw_rate", "quadrotor"))
+         ("falcon_terminal_position", "falcon_cgmres"), ("quadrotor_no_yaw_rate", "quadrotor"))
 
 
 def per_update(name: str, root: Path, **options) -> float:

@@ -92,12 +92,14 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
 
 
 @pytest.mark.parametrize("name,scenario", [("falcon_no_sway", "circle"),
-                                           ("falcon_bow_thruster", "eight")])
+                                           ("falcon_bow_thruster", "eight"),
+                                           ("falcon_terminal_position", "sine")])
 def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario):
     """C against Python in closed loop; the MSE within 1.25x of IPOPT's with the equality as
     a constraint; the equality's closed-loop violation the oracle's (for the sway equality,
     the plant's motion between samples, which the Euler prediction does not see), while the
-    solver's own predictions meet it to the last Newton step's residue."""
+    solver's own predictions meet it to the last Newton step's residue (the terminal position:
+    on the predictions only)."""
     pr = load_problem(EXAMPLES / f"{name}.py")
     report = verify(pr, scenario=scenario, root=build_root, oracle="barrier", duration=15.0)
     assert report["passed"], report["failures"]
@@ -108,6 +110,9 @@ def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario)
     predicted = report["predicted_violation"]  # on the solver's own predictions
     if name == "falcon_bow_thruster":  # on the inputs: exact
         assert viol < 1e-9 and predicted["max"] < 1e-9
+    elif name == "falcon_terminal_position":  # at x_N of each plan (no sample is an x_N)
+        assert viol == 0.0 and oracle_viol == 0.0
+        assert predicted["median"] < 1e-9 and predicted["max"] < 1e-5
     else:
         assert viol == pytest.approx(oracle_viol, rel=0.05)
         assert 1e-4 < viol < 1e-2
