@@ -1,10 +1,11 @@
 """A first-stage constraint in the distributed solvers: the Falcon's nominal sine (20 s) with
-the thrust of the thruster pair u1 + u2 limited on the first stage, |u1 + u2| <= L, for DMPC
-(parallel: each subsystem takes its share of the row's slack at the assumed forces) and mDMPC
-(sequential: room left for the subsystems after it). The Python reference of the solvers
-(the generated C agrees with it to 1e-8: tests/test_constraints.py).
+the thrust of the thruster pair u1 + u2 limited on the first stage, |u1 + u2| <= L, for the
+centralized NMPC and LMPC (rows of their QP), DMPC (parallel: each subsystem takes its share
+of the row's slack at the assumed forces) and mDMPC (sequential: room left for the
+subsystems after it). The Python reference of the solvers (the generated C agrees with it to
+1e-8: tests/test_constraints.py).
 
-    python bench/dmpc_first_stage.py        # prints a markdown table (about 2 minutes)
+    python bench/dmpc_first_stage.py [nmpc,lmpc,dmpc,mdmpc]   # a markdown table (3 minutes)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from codegen.derive import OcpFunctions  # noqa: E402
 from codegen.status import CONSTRAINT_RELAXED, CONTRACTION_RELAXED  # noqa: E402
 
 LIMITS = (None, 300.0, 200.0)
+CONTROLLERS = tuple(sys.argv[1].split(",")) if len(sys.argv) > 1 else ("nmpc", "lmpc", "dmpc", "mdmpc")
 
 
 def main() -> None:
@@ -34,7 +36,7 @@ def main() -> None:
     print("| controller | limit on u1 + u2 (N) | MSE X | MSE Y | MSE psi | u1 + u2 min / max (N) "
           "| samples CONSTRAINT_RELAXED | samples CONTRACTION_RELAXED |")
     print("|---|---|---|---|---|---|---|---|")
-    for controller in ("dmpc", "mdmpc"):
+    for controller in CONTROLLERS:
         for limit in LIMITS:
             problem = make_problem("falcon_dmpc_pair")
             if limit is not None:

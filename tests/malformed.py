@@ -176,9 +176,9 @@ def _one_state(x0):
     one_state(x0).validate()
 
 
-def _constrained(expr=lambda o: o.x_sym[1], **kw):
+def _constrained(expr=lambda o: o.x_sym[1], N=5, **kw):
     def run():
-        ocp = tiny()
+        ocp = tiny(N=N)
         ocp.constrain(expr(ocp), **kw)
         prepare(ocp)
     return run
@@ -397,10 +397,10 @@ CASES = [
      lambda: prepare(_first_constrained(lambda x, u: u[0] * u[1]), solver="dmpc",
                      controller="mdmpc"),
      ["constraint 'first'", "not affine in the inputs"]),
-    ("dmpc-first-central", "a first-stage constraint with the centralized distributed-family "
-     "NMPC", lambda: prepare(_first_constrained(lambda x, u: u[0] + u[1]), solver="dmpc",
-                             controller="nmpc"),
-     ["constraint 'first'", "dmpc and mdmpc", "not by nmpc"]),
+    ("dmpc-first-law", "a first-stage constraint with the auxiliary law alone (no horizon "
+     "problem to take it)", lambda: prepare(_first_constrained(lambda x, u: u[0] + u[1]),
+                                            solver="dmpc", controller="bsc"),
+     ["constraint 'first'", "nmpc, lmpc, dmpc, mdmpc", "not by the auxiliary law"]),
     ("dmpc-no-auxiliary", "mDMPC without an auxiliary law for its contraction constraints",
      lambda: prepare(distributed(aux=False), solver="dmpc", controller="mdmpc"),
      ["controller mdmpc", "set_auxiliary_law"]),
@@ -465,10 +465,11 @@ CASES = [
      "in two steps", _constrained(expr=lambda o: o.x_sym[0], lower=0.0, upper=0.0,
                                   name="hold"),
      ["constraint 'hold'", "relative degree above one", "soft with a weight"]),
-    ("constraint-hard-equality-terminal", "a hard terminal equality on a position",
+    ("constraint-hard-equality-terminal", "a hard terminal equality on a position, which the "
+     "input moves in two steps, over a horizon of one",
      _constrained(expr=lambda o: o.x_sym[0], lower=0.0, upper=0.0, stage="terminal",
-                  name="stop"), ["constraint 'stop'", "relative degree above one",
-                                 "soft with a weight"]),
+                  name="stop", N=1), ["constraint 'stop'", "relative degree above N = 1",
+                                      "lengthen the horizon", "soft with a weight"]),
     ("constraint-hard-equality-rows", "more hard equality rows than inputs",
      _constrained(expr=lambda o: ca.vertcat(o.x_sym[1], o.x_sym[1] + o.x_sym[0]), lower=0.0,
                   upper=0.0, name="two"), ["constraints 'two'", "2 rows", "1 inputs"]),

@@ -303,13 +303,15 @@ def test_distributed_solvers_take_state_constraints(build_root, controller):
     assert np.max(sway[c.t >= 3.0]) < limit + 2e-3
 
 
-@pytest.mark.parametrize("controller", ["dmpc", "mdmpc"])
+@pytest.mark.parametrize("controller", ["nmpc", "lmpc", "dmpc", "mdmpc"])
 def test_distributed_solvers_take_first_stage_constraints(build_root, controller):
     """A first-stage limit on a thruster pair, |u1 + u2| <= 200 N (the unconstrained
-    controllers reach 430-480 N on the nominal sine), as bounds on each subproblem's first
-    force (reference.py _first_interval): C against Python, the limit held at every sample
+    controllers reach 430-1000 N on the nominal sine): rows of the centralized QP (nmpc,
+    lmpc: with LMPC's contraction row), bounds on each subproblem's first force (dmpc,
+    mdmpc: reference.py _first_interval). C against Python, the limit held at every sample
     to the room the interior point method keeps (a bound narrower than THIN_FRACTION of the
-    force range is widened: 1e-3 tau_max), mDMPC tracking as without it."""
+    force range is widened: 1e-3 tau_max), mDMPC and the centralized ones tracking as
+    without it."""
     from falcon_dmpc import make_problem
 
     from codegen.derive.decomposition import Decomposition
@@ -323,11 +325,38 @@ def test_distributed_solvers_take_first_stage_constraints(build_root, controller
     pair = np.abs(c.u[:, 0] + c.u[:, 1])
     tau_max = Decomposition(pr).force_bound
     assert 199.0 < np.max(pair) <= 200.0 + 1e-3 * tau_max  # it binds, and holds
-    if controller == "mdmpc":
+    if controller != "dmpc":
         assert r["mse"]["X"] < 0.02 and r["mse"]["Y"] < 0.01
 
 
-@pytest.mark.parametrize("controller", ["dmpc", "mdmpc"])
+@pytest.mark.parametrize("controller", ["nmpc", "lmpc"])
+def test_centralized_solves_with_first_stage_rows_are_near_optimal(controller):
+    """The centralized QP's rows: every fixed-iteration solve of a 5 s closed loop against
+    IPOPT on the same horizon problem with the same rows (A u_0 <= b as constraints)."""
+    from falcon_dmpc import make_problem
+
+    from codegen.solvers.dmpc.horizon_sqp import InstanceOracle, suboptimality
+    pr = make_problem("falcon_dmpc_pair")
+    pr.constrain(pr.u_sym[0] + pr.u_sym[1], -200.0, 200.0, name="pair", stage="first")
+    family = solver_family("dmpc")
+    family.validate(pr)
+    options = family.options_for(pr, None, controller=controller)
+    ocp = OcpFunctions(pr)
+    scenario = pr.scenario("dmpc-sine")
+    ctl = family.controller(pr, options, ocp, scenario)
+    ctl.central.log = []
+    simulate(pr, ctl, RunSettings.from_scenario(pr, scenario, 5.0), ocp)
+    oracle = InstanceOracle(ctl.central.inst, pr.N, pr.nparam, pr.nweight)
+    rows = [entry[7] for entry in ctl.central.log]
+    assert all(r is not None and r[1].size >= 2 for r in rows)  # the pair's two sides
+    costs = np.array([entry[-1] for entry in ctl.central.log])
+    optima = np.array([oracle.optimum(entry) for entry in ctl.central.log])
+    sub = suboptimality(costs, optima)
+    assert len(sub) >= 50
+    assert sub.mean() < 0.01 and sub.min() > -1e-6  # the oracle is the optimum
+
+
+@pytest.mark.parametrize("controller", ["nmpc", "lmpc", "dmpc", "mdmpc"])
 def test_first_stage_rows_compile_warning_free(tmp_path, controller):
     """The distributed C with first-stage rows: gcc and clang -Werror, float too, cppcheck."""
     from falcon_dmpc import make_problem

@@ -251,6 +251,21 @@ class Decomposition:
                            {"cse": True})
 
     @cached_property
+    def first_input_rows(self) -> ca.Function | None:
+        """(x, p, params) -> (g0, G): the first-stage constraints in the inputs themselves,
+        g(x, u, p) = g0 + G u (validated affine): the rows A u_0 <= b of the centralized
+        problem (nmpc, lmpc; reference.py _first_stage)."""
+        if not self.first_constraints:
+            return None
+        pr = self.problem
+        g = ca.vertcat(*[c.expr for c in self.first_constraints])
+        G = ca.jacobian(g, pr.u_sym)
+        g0 = ca.substitute(g, pr.u_sym, ca.DM.zeros(pr.nu, 1))
+        return ca.Function(f"{pr.name}_first_input_rows", [pr.x_sym, pr.ref_sym, pr.param_sym],
+                           [_dense(g0), _dense(G)], ["x", "p", "params"], ["g0", "G"],
+                           {"cse": True})
+
+    @cached_property
     def force_reference(self) -> ca.Function:
         """tau_d(p, pdot, params) of (6.29): the forces that make the owned states follow
         the reference, f_owned(x_d, B^+ tau_d) = xdot_d,owned, with x_d the state targets

@@ -74,13 +74,14 @@ def gmres(apply, b, guess, kmax, M=None):
 ROW_MU_FLOOR = 1e-10
 
 
-def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
-    """min 1/2 d'Hd + g'd s.t. lo < d < hi (lo < hi) and, with row = (a, b), a'd <= b:
-    Mehrotra predictor-corrector with a fixed number of iterations, strictly interior iterates
-    in the box; the row's slack starts positive whatever the start (infeasible start: its
-    residual a'd + s_g - b shrinks by the step length each iteration). `s`: qp_iterations,
-    regularization, fraction (e.g. an SqpSettings). The C solver does the same operations (in
-    its own summation order: results agree to rounding)."""
+def box_qp(H, g, lo, hi, s, rows=None) -> np.ndarray:
+    """min 1/2 d'Hd + g'd s.t. lo < d < hi (lo < hi) and, with rows = (A, b) (r x n, r), the
+    rows A d <= b: Mehrotra predictor-corrector with a fixed number of iterations, strictly
+    interior iterates in the box; the rows' slacks start positive whatever the start
+    (infeasible start: their residuals A d + s_g - b shrink by the step length each
+    iteration). A row with a = 0 is inert (its multiplier starts at the box's scale).
+    `s`: qp_iterations, regularization, fraction (e.g. an SqpSettings). The C solver does
+    the same operations (in its own summation order: results agree to rounding)."""
     n = g.size
     H = H + (s.regularization * max(1.0, float(np.max(np.abs(np.diag(H)))))) * np.eye(n)
     width = hi - lo
@@ -89,66 +90,59 @@ def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
     zl = np.full(n, scale)
     zu = np.full(n, scale)
     sl, su = d - lo, hi - d  # kept as variables: recomputing them near a bound cancels
-    if row is not None:
-        a, b = np.asarray(row[0], dtype=float), float(row[1])
-        span = float(np.abs(a) @ width)  # the range of a'd over the box
-        amax = max(float(np.max(np.abs(a))), 1e-300)
-        sg = max(b - float(a @ d), 0.05 * span, 1e-12)
-        zg = scale / amax
-        # the primal residual a'd + sg - b, kept as a variable like the box's slacks (it
-        # shrinks by (1 - step) exactly; recomputed, it is rounding noise against a tiny sg)
-        rp = float(a @ d) + sg - b
-    nc = 2 * n + (row is not None)
+    A = np.zeros((0, n)) if rows is None else np.atleast_2d(np.asarray(rows[0], dtype=float))
+    b = np.zeros(0) if rows is None else np.atleast_1d(np.asarray(rows[1], dtype=float))
+    nr = b.size
+    span = np.abs(A) @ width  # the range of each a'd over the box
+    amax = np.max(np.abs(A), axis=1) if nr else np.zeros(0)
+    sg = np.maximum(np.maximum(b - A @ d, 0.05 * span), 1e-12)
+    zg = np.where(amax > 0.0, scale / np.where(amax > 0.0, amax, 1.0), scale)
+    # the primal residuals A d + sg - b, kept as variables like the box's slacks (each
+    # shrinks by (1 - step) exactly; recomputed, it is rounding noise against a tiny sg)
+    rp = A @ d + sg - b
+    nc = 2 * n + nr
     floor = 0.0
-    # with a row: a complementarity floor (ROW_MU_FLOOR of the first mu), and once mu is at
-    # it the iterate stays: at a degenerate vertex (a tiny box side and the row active) the
+    # with rows: a complementarity floor (ROW_MU_FLOOR of the first mu), and once mu is at
+    # it the iterate stays: at a degenerate vertex (a tiny box side and a row active) the
     # steps past convergence are rounding-driven and can throw a converged point away
     for _ in range(s.qp_iterations):
-        r = H @ d + g - zl + zu
-        mu = zl @ sl + zu @ su
-        if row is not None:
-            r = r + a * zg
-            mu += zg * sg
-        mu = mu / nc
-        if row is not None and floor == 0.0:
+        r = H @ d + g - zl + zu + A.T @ zg
+        mu = (zl @ sl + zu @ su + zg @ sg) / nc
+        if nr and floor == 0.0:
             floor = ROW_MU_FLOOR * mu
-        if row is not None and not mu > floor:
+        if nr and not mu > floor:
             continue  # converged to the floor: the iterate stays (the C computes, discards)
         try:
             L = np.linalg.cholesky(H + np.diag(zl / sl + zu / su))
         except np.linalg.LinAlgError:
             return np.zeros(n)  # not positive definite (non-finite data): no step
-        if row is not None:  # the row's curvature (zg/sg) a a' by Sherman-Morrison: stable
-            w = np.linalg.solve(L.T, np.linalg.solve(L, a))  # as zg/sg grows without bound
-            denom = sg / zg + float(a @ w)
+        if nr:  # the rows' curvature A' diag(zg/sg) A by Woodbury: stable as zg/sg grows
+            W = np.linalg.solve(L.T, np.linalg.solve(L, A.T))  # without bound
+            Lw, dw = _ldl(np.diag(sg / zg) + A @ W)
 
         def direction(rl, ru, rg):
-            rhs = -r + rl / sl - ru / su
-            if row is not None:
-                rhs = rhs - a * ((rg + zg * rp) / sg)
+            rhs = -r + rl / sl - ru / su - A.T @ ((rg + zg * rp) / sg)
             dd = np.linalg.solve(L.T, np.linalg.solve(L, rhs))
-            if row is None:
-                return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su, 0.0, 0.0
-            dd = dd - w * (float(a @ dd) / denom)
-            dsg = -rp - float(a @ dd)
+            if not nr:
+                return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su, sg, sg
+            dd = dd - W @ _ldl_solve(Lw, dw, A @ dd)
+            dsg = -rp - A @ dd
             return dd, (rl - zl * dd) / sl, (ru + zu * dd) / su, dsg, (rg - zg * dsg) / sg
 
-        rg = -zg * sg if row is not None else 0.0
+        rg = -zg * sg
         dd, dzl, dzu, dsg, dzg = direction(-zl * sl, -zu * su, rg)
         al = _max_step(sl, su, zl, zu, dd, dzl, dzu, 1.0)
-        if row is not None:
-            al = _row_step(al, sg, zg, dsg, dzg, 1.0)
+        al = _row_step(al, sg, zg, dsg, dzg, 1.0) if nr else al
         mu_aff = (sl + al * dd) @ (zl + al * dzl) + (su - al * dd) @ (zu + al * dzu)
-        if row is not None:
-            mu_aff += (sg + al * dsg) * (zg + al * dzg)
+        if nr:
+            mu_aff += (sg + al * dsg) @ (zg + al * dzg)
         mu_aff = mu_aff / nc
         target = max((mu_aff / mu) ** 3 * mu, floor)
-        if row is not None:
-            rg = -zg * sg + target - dsg * dzg
+        rg = -zg * sg + target - dsg * dzg if nr else rg
         dd, dzl, dzu, dsg, dzg = direction(-zl * sl + target - dd * dzl,
                                            -zu * su + target + dd * dzu, rg)
         al = _max_step(sl, su, zl, zu, dd, dzl, dzu, s.fraction)
-        if row is not None:
+        if nr:
             al = _row_step(al, sg, zg, dsg, dzg, s.fraction)
             sg, zg, rp = sg + al * dsg, zg + al * dzg, (1.0 - al) * rp
         d, zl, zu = d + al * dd, zl + al * dzl, zu + al * dzu
@@ -156,9 +150,32 @@ def box_qp(H, g, lo, hi, s, row=None) -> np.ndarray:
     return d
 
 
+def _ldl(M):
+    """M = L diag(d) L' (M symmetric positive definite, small): unit lower L and d, in the
+    C's order (an r x r Schur complement: for r = 1, d = M)."""
+    r = M.shape[0]
+    L, d = np.eye(r), np.zeros(r)
+    for j in range(r):
+        d[j] = M[j, j] - float((L[j, :j] ** 2) @ d[:j])
+        for i in range(j + 1, r):
+            L[i, j] = (M[i, j] - float((L[i, :j] * L[j, :j]) @ d[:j])) / d[j]
+    return L, d
+
+
+def _ldl_solve(L, d, y):
+    x = np.array(y, dtype=float)
+    r = x.size
+    for i in range(r):
+        x[i] -= float(L[i, :i] @ x[:i])
+    x = x / d
+    for i in reversed(range(r)):
+        x[i] -= float(L[i + 1:, i] @ x[i + 1:])
+    return x
+
+
 def _row_step(a, sg, zg, dsg, dzg, fraction) -> float:
-    """`a` shortened so that the row's slack and multiplier stay positive."""
-    for v, dv in ((sg, dsg), (zg, dzg)):
+    """`a` shortened so that the rows' slacks and multipliers stay positive."""
+    for v, dv in zip(np.concatenate((sg, zg)), np.concatenate((dsg, dzg))):
         if dv < 0:
             a = min(a, fraction * (-v / dv))
     return a

@@ -5,6 +5,8 @@ SQP with an interior-point box QP."""
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 
 from ...derive.decomposition import check_decomposition
@@ -100,8 +102,9 @@ class DmpcFamily(SolverFamily):
         functions += [dec.assumed_step, ocp.reference(scenario, f"{problem.name}_reference")]
         if problem.auxiliary is not None:
             functions += [dec.auxiliary, dec.force_reference]
-        if dec.first_rows is not None:
-            functions.append(dec.first_rows)
+        if dec.first_rows is not None:  # in the forces (subproblems) or the inputs (centralized)
+            functions.append(dec.first_rows if options.controller in ("dmpc", "mdmpc")
+                             else dec.first_input_rows)
         return functions
 
     def context(self, problem, options, ocp, scenario, preset: str) -> dict:
@@ -115,8 +118,14 @@ class DmpcFamily(SolverFamily):
             {"name": "DTAU", "value": problem.prediction_step, "integer": False,
              "doc": "prediction step (s)"}]
         first_lo, first_hi = dec.first_bounds
+        centralized = options.controller in ("nmpc", "lmpc")
         return {
-            "first_rows": dec.first_rows is not None, "nfirst": len(first_lo),
+            "first_rows": dec.first_rows is not None and not centralized,
+            "first_input_rows": dec.first_rows is not None and centralized,
+            # the centralized QP's rows at most: LMPC's contraction row, the finite sides
+            "nqprow": (options.controller == "lmpc")
+            + (sum(math.isfinite(v) for v in first_lo + first_hi) if centralized else 0),
+            "nfirst": len(first_lo),
             "first_lo": first_lo, "first_hi": first_hi,
             "nforce": dec.nforce, "nsub": len(subs), "subsystems": subs,
             "instances": [dec.central] + dec.subsystems,

@@ -98,24 +98,25 @@ class HorizonSolver:
 
     def solve(self, z0, V, Theta, lo, hi, params, weights, iterations: int, first=None):
         """`iterations` SQP iterations from V (N x m, strictly inside lo/hi, also N x m);
-        first = (a, b): also a'v_0 <= b on the first stage (affine: its linearization is
-        exact). Returns (V, cost, step norm of the last iteration)."""
+        first = (A, b): also the rows A v_0 <= b on the first stage (r x m and r; affine:
+        their linearization is exact). Returns (V, cost, step norm of the last iteration)."""
         s = self.s
         V = np.array(V, dtype=float)
         width = hi - lo
         lo_in, hi_in = lo + s.margin * width, hi - s.margin * width
         V = np.minimum(np.maximum(V, lo_in), hi_in)
         if first is not None:
-            V[0] = _onto_row(V[0], first, lo_in[0], hi_in[0])
+            first = (np.atleast_2d(first[0]), np.atleast_1d(first[1]))
+            V[0] = _onto_rows(V[0], first, lo_in[0], hi_in[0])
         step_norm = 0.0
         for _ in range(iterations):  # iterations >= 1 (validated): J is set
             H, g, J = self._quadratic_model(z0, V, Theta, params, weights)
-            row = None
+            rows = None
             if first is not None:
-                a = np.zeros(V.size)
-                a[:self.m] = first[0]
-                row = (a, first[1] - float(first[0] @ V[0]))
-            d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s, row)
+                A = np.zeros((first[1].size, V.size))
+                A[:, :self.m] = first[0]
+                rows = (A, first[1] - first[0] @ V[0])
+            d = box_qp(H, g, (lo_in - V).ravel(), (hi_in - V).ravel(), s, rows)
             slope = float(g @ d)
             d = d.reshape(V.shape)
             alpha, accepted = 1.0, False
@@ -138,17 +139,19 @@ class HorizonSolver:
         return V, J, step_norm
 
 
-def _onto_row(v, first, lo, hi):
-    """v moved toward the box corner that minimizes a'v until a'v <= b (a feasible start for
-    the SQP: every step of a feasible QP then keeps the row, the box being convex); v itself
-    if it satisfies the row or the corner does not."""
-    a, b = first
-    corner = np.where(a > 0.0, lo, hi)
-    av, ac = float(a @ v), float(a @ corner)
-    if not (av > b and ac < av):
-        return v
-    t = min((av - b) / (av - ac), 1.0)
-    return v + t * (corner - v)
+def _onto_rows(v, first, lo, hi):
+    """v moved, row by row, toward the box corner that minimizes the row's a'v until
+    a'v <= b (a feasible start for the SQP: every step of a feasible QP then keeps the rows,
+    the box being convex); a row v satisfies, or whose corner does not, leaves v. Exact for
+    one row and for the two sides of one; what a later row's move undoes, the QP's
+    infeasible start takes."""
+    for a, b in zip(*first):
+        corner = np.where(a > 0.0, lo, hi)
+        av, ac = float(a @ v), float(a @ corner)
+        if av > b and ac < av:
+            t = min((av - b) / (av - ac), 1.0)
+            v = v + t * (corner - v)
+    return v
 
 
 class InstanceOracle:
@@ -173,19 +176,29 @@ class InstanceOracle:
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
                 "ipopt.acceptable_tol": 1e-10, "ipopt.max_iter": 500}
         self.solver = ca.nlpsol("oracle", "ipopt", {"x": V, "f": J, "p": p}, opts)
-        # with a first-stage row a'v_0 <= b (LMPC's contraction constraint), a in the data
-        a = ca.SX.sym("a", m)
-        self.row_solver = ca.nlpsol("oracle_row", "ipopt", {
-            "x": V, "f": J, "g": ca.dot(a, V[:m]), "p": ca.vertcat(p, a)}, opts)
+        self._nlp = (V, J, p, opts)
+        self._row_solvers = {}  # by row count: the first-stage rows A v_0 <= b, A in the data
+
+    def _row_solver(self, rows: int):
+        import casadi as ca
+        if rows not in self._row_solvers:
+            V, J, p, opts = self._nlp
+            A = ca.SX.sym("A", rows, self.m)
+            self._row_solvers[rows] = ca.nlpsol(f"oracle_rows{rows}", "ipopt", {
+                "x": V, "f": J, "g": ca.mtimes(A, V[:self.m]),
+                "p": ca.vertcat(p, ca.vec(A))}, opts)
+        return self._row_solvers[rows]
 
     def solve(self, z0, V, Theta, lo, hi, params, weights, first=None):
-        """The converged (V*, J*) from the start V, within lo/hi (and the row, if any)."""
+        """The converged (V*, J*) from the start V, within lo/hi (and the rows, if any)."""
         p = np.concatenate([z0, Theta.ravel(), params, weights])
         if first is None:
             sol = self.solver(x0=V.ravel(), p=p, lbx=lo.ravel(), ubx=hi.ravel())
         else:
-            sol = self.row_solver(x0=V.ravel(), p=np.concatenate([p, first[0]]),
-                                  lbx=lo.ravel(), ubx=hi.ravel(), lbg=-np.inf, ubg=first[1])
+            A, b = np.atleast_2d(first[0]), np.atleast_1d(first[1])
+            sol = self._row_solver(b.size)(x0=V.ravel(),
+                                           p=np.concatenate([p, A.ravel(order="F")]),
+                                           lbx=lo.ravel(), ubx=hi.ravel(), lbg=-np.inf, ubg=b)
         return np.array(sol["x"]).reshape(np.shape(V)), float(sol["f"])
 
     def optimum(self, entry) -> float:

@@ -49,10 +49,10 @@ class DmpcOptions:
             raise ProblemError(f"controller {self.controller}: needs an auxiliary law "
                                "(problem.set_auxiliary_law(law, lyapunov))")
         first = [c.name for c in problem.general_constraints if c.stage == "first"]
-        if first and self.controller not in ("dmpc", "mdmpc"):
+        if first and self.controller == "bsc":
             raise ProblemError(f"constraint {first[0]!r}: first-stage constraints are taken by "
-                               f"the controllers dmpc and mdmpc (bounds on each subproblem's "
-                               f"first force), not by {self.controller}")
+                               "the controllers that solve a horizon problem (nmpc, lmpc, "
+                               "dmpc, mdmpc), not by the auxiliary law alone (bsc)")
         return self
 
     @property

@@ -63,6 +63,8 @@ class DistributedController:
         self._assumed = evaluator(dec.assumed_step)
         self._aux = evaluator(dec.auxiliary)
         self._first_rows = evaluator(dec.first_rows)  # first-stage constraints or None
+        self._first_input_rows = evaluator(dec.first_input_rows) \
+            if self.kind in ("nmpc", "lmpc") else None
         self.first_lo, self.first_hi = (np.array(b, dtype=float) for b in dec.first_bounds)
         self._tau_d = evaluator(dec.force_reference.map(self.N + 1)) \
             if problem.auxiliary is not None else None  # all stages in one call
@@ -169,23 +171,35 @@ class DistributedController:
         return np.where(np.isfinite(u), inside, 0.0)
 
     def _first_stage(self, x, P, Pdot):
-        """LMPC's contraction row (a, b) on u_0 and the status (None, OK for nmpc)."""
-        if self.kind != "lmpc":
-            return None, OK
-        h, c = (np.array(v).ravel() for v in self._aux(x, P[0], Pdot[0], self.params))
-        self.contraction_data = (h, c)
-        a, b = self.B.T @ c, float(c @ h)
+        """The rows A u_0 <= b of the centralized problem's first stage and the status:
+        LMPC's contraction row, then the finite sides of every first-stage constraint row
+        (None, OK for nmpc without first-stage constraints)."""
         margin = self.opts.margin * (self.u_hi - self.u_lo)  # the solve's inset box
         lo, hi = self.u_lo + margin, self.u_hi - margin
-        span = float(np.abs(a) @ (hi - lo))
-        if not span > 0.0:  # dV/dx f independent of u (on the reference): nothing to bound
-            return None, OK
-        least = float(np.minimum(a * lo, a * hi).sum())  # smallest a'u_0 in the box
-        needed = least + 1e-3 * span
-        if b >= needed:
-            return (a, b), OK
-        self.relaxed += 1
-        return (a, needed), CONTRACTION_RELAXED
+        A, b, status = [], [], OK
+        if self.kind == "lmpc":
+            h, c = (np.array(v).ravel() for v in self._aux(x, P[0], Pdot[0], self.params))
+            self.contraction_data = (h, c)
+            a, bound = self.B.T @ c, float(c @ h)
+            span = float(np.abs(a) @ (hi - lo))
+            # dV/dx f independent of u (on the reference): nothing to bound
+            if span > 0.0:
+                least = float(np.minimum(a * lo, a * hi).sum())  # smallest a'u_0 in the box
+                needed = least + THIN * span
+                if bound < needed:
+                    bound, status = needed, CONTRACTION_RELAXED
+                    self.relaxed += 1
+                A.append(a)
+                b.append(bound)
+        if self._first_input_rows is not None:
+            g0, G = (np.array(v) for v in self._first_input_rows(x, P[0], self.params))
+            for r in range(g0.size):
+                rows, relaxed = first_sides(G[r], float(g0.ravel()[r]), self.first_lo[r],
+                                            self.first_hi[r], lo, hi)
+                A += [a for a, _ in rows]
+                b += [bound for _, bound in rows]
+                status |= CONSTRAINT_RELAXED if relaxed else OK
+        return ((np.array(A), np.array(b)) if A else None), status
 
     def _bsc(self, x, P, Pdot):
         h, _ = self._aux(x, P[0], Pdot[0], self.params)
@@ -353,6 +367,37 @@ class DistributedController:
 
     def get_state(self) -> np.ndarray:
         return np.concatenate([self.U.ravel(), self.T.ravel()])
+
+
+# A row or bound narrower than this fraction of its range over the box is widened: the
+# interior point method needs room (THIN_FRACTION in the C).
+THIN = 1e-3
+
+
+def first_sides(a, g0: float, lower: float, upper: float, lo, hi) -> tuple[list, bool]:
+    """The rows (a', b') of a'u <= b' of one first-stage row lower <= g0 + a'u <= upper in
+    the box lo < u < hi (its finite sides; none where u does not move it), and whether it
+    was relaxed: a side no u of the box meets is moved to leave THIN of the row's range over
+    the box, and a pair narrower than that (an equality) is widened to it around its middle,
+    kept inside that range (so a binding equality holds to THIN of the range)."""
+    span = float(np.abs(a) @ (hi - lo))
+    if not span > 0.0:  # no input moves it (at this state): held or not, nothing to do
+        return [], not lower <= g0 <= upper
+    least = float(np.minimum(a * lo, a * hi).sum())
+    most = least + span
+    room = THIN * span
+    up, dn, relaxed = upper - g0, lower - g0, False
+    if up < least + room:
+        up, relaxed = least + room, True
+    if dn > most - room:
+        dn, relaxed = most - room, True
+    if up - dn < room:
+        mid = min(max(0.5 * (up + dn), least + 0.5 * room), most - 0.5 * room)
+        dn, up = mid - 0.5 * room, mid + 0.5 * room
+    rows = [(np.array(a, dtype=float), up)] if math.isfinite(upper) else []
+    if math.isfinite(lower):
+        rows.append((-np.array(a, dtype=float), -dn))
+    return rows, relaxed
 
 
 # A sample's contraction constraint counts as held up to this fraction of |c|' tau_max (the
