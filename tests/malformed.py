@@ -462,9 +462,9 @@ CASES = [
     ("constraint-stage", "an unknown constraint stage",
      _constrained(upper=1.0, stage="last", name="end"), ["constraint 'end'", "'last'"]),
     ("constraint-hard-equality-degree", "a hard equality on a position the input moves only "
-     "in two steps", _constrained(expr=lambda o: o.x_sym[0], lower=0.0, upper=0.0,
-                                  name="hold"),
-     ["constraint 'hold'", "relative degree above one", "soft with a weight"]),
+     "in two steps, over a horizon of one", _constrained(expr=lambda o: o.x_sym[0], lower=0.0,
+                                                         upper=0.0, name="hold", N=1),
+     ["constraint 'hold'", "relative degree above N = 1", "soft with a weight"]),
     ("constraint-hard-equality-terminal", "a hard terminal equality on a position, which the "
      "input moves in two steps, over a horizon of one",
      _constrained(expr=lambda o: o.x_sym[0], lower=0.0, upper=0.0, stage="terminal",

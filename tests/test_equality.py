@@ -26,8 +26,9 @@ def linear_cart(kind: str, bounded: bool = False, horizon: int = 6,
     forces' difference tied to the speed: rows in the state and the inputs), "state" (the
     speed held at 0.2 times the reference, kept from x_1 on), "first" (that and a mixed row
     on stage 0 only), "terminal" (the speed at x_N, and the mixed row), "dock" (at x_N the
-    position on the reference, relative degree two: kept on stage N-2, and the speed zero) or
-    none ("free"). Linear-quadratic with linear rows, so one Newton step of the Riccati sweep
+    position on the reference, relative degree two: kept on stage N-2, and the speed zero),
+    "hold" (the position at half the reference on every stage, relative degree two: kept from
+    x_2 on, each row two stages ahead) or none ("free"). Linear-quadratic with linear rows, so one Newton step of the Riccati sweep
     is the exact optimum."""
     ocp = Problem(f"eq_{kind}", sample_time=0.1, horizon=horizon)
     x, v = ocp.states(["x", "v"])
@@ -45,6 +46,8 @@ def linear_cart(kind: str, bounded: bool = False, horizon: int = 6,
     elif kind == "terminal":  # the speed at the end of the horizon, and a mixed row
         ocp.constrain(v, 0.3, 0.3, name="arrive", stage="terminal", barrier=1.0)
         ocp.constrain(a - b + 0.3 * v, 0.0, 0.0, name="tie", barrier=1.0)
+    elif kind == "hold":  # the position at half the reference, degree two: from x_2 on
+        ocp.constrain(x - 0.5 * xd, 0.0, 0.0, name="hold", barrier=1.0)
     elif kind == "dock":  # stop on the reference: rows on stages N-2 and N-1
         ocp.constrain(x - xd, 0.0, 0.0, name="dock", stage="terminal", barrier=1.0)
         ocp.constrain(v, 0.0, 0.0, name="stop", stage="terminal", barrier=1.0)
@@ -59,7 +62,7 @@ def linear_cart(kind: str, bounded: bool = False, horizon: int = 6,
 @pytest.mark.fast
 @pytest.mark.parametrize("kind,horizon", [("mixed", 6), ("state", 6), ("first", 6),
                                           ("terminal", 6), ("terminal", 1), ("dock", 6),
-                                          ("dock", 2)])
+                                          ("dock", 2), ("hold", 6), ("hold", 2)])
 def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
     """The init's Newton steps of an LQ problem land on IPOPT's optimum of the same OCP with
     the equality as a constraint, and the plan keeps the equality on every stage."""
@@ -82,6 +85,8 @@ def test_riccati_step_is_the_equality_constrained_optimum(kind, horizon):
         rows = np.append(U[:, 0] - U[:, 1] + 0.3 * X[:-1, 1], X[-1, 1] - 0.3)
     elif kind == "dock":
         rows = np.array([X[-1, 0] - P[-1], X[-1, 1]])
+    elif kind == "hold":
+        rows = X[2:, 0] - 0.5 * P[2:]  # from x_2 on
     else:
         rows = X[1:, 1] - 0.2  # from x_1 on
     if kind == "first":
@@ -119,6 +124,28 @@ def test_falcon_equalities_track_like_the_exact_nmpc(build_root, name, scenario)
         assert predicted["median"] < 1e-9 and predicted["max"] < 1e-4
 
 
+def test_falcon_lane_of_relative_degree_two_tracks_like_the_exact_nmpc(build_root):
+    """examples/falcon_lane.py: the Falcon held on the reference's Y on every stage (a
+    position: relative degree two, each row two stages ahead, from x_2 on), a problem nobody
+    tuned for, from a start on the lane: C against Python, MSE within 1.25x of IPOPT's with
+    the equality as a constraint, the closed loop missing it by what the plant does between
+    samples (as the exact NMPC), the predictions meeting it. (From the dissertation's starts,
+    off the lane with the lane moving away at 0.5 m/s, the OCP is infeasible for the first
+    samples: docs/constraints.md.)"""
+    pr = load_problem(EXAMPLES / "falcon_lane.py")
+    report = verify(pr, scenario="sine-on-lane", duration=15.0, root=build_root,
+                    oracle="barrier")
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    assert report["status_counts"]["diverged"] == 0 and report["status_counts"]["recovered"] == 0
+    for out in ("X", "Y"):
+        assert report["mse"][out] <= 1.25 * report["oracle_mse"][out]
+    viol, oracle_viol = report["max_constraint_violation"], report["oracle_max_constraint_violation"]
+    assert viol == pytest.approx(oracle_viol, rel=0.05) and viol < 1e-2
+    assert report["predicted_violation"]["median"] < 1e-9
+    assert report["predicted_violation"]["max"] < 1e-5
+
+
 @pytest.mark.parametrize("kind", ["mixed", "terminal"])
 def test_hard_equality_compiles_warning_free(tmp_path, kind):
     gen = generate(linear_cart(kind, bounded=True), tmp_path / "gen", solver="cgmres")
@@ -128,11 +155,13 @@ def test_hard_equality_compiles_warning_free(tmp_path, kind):
 
 
 @pytest.mark.parametrize("kind,horizon,bounded", [("terminal", 6, True), ("terminal", 1, True),
-                                                  ("dock", 6, True), ("dock", 2, False)])
+                                                  ("dock", 6, True), ("dock", 2, False),
+                                                  ("hold", 6, False)])
 def test_terminal_equality_c_agrees_with_python(build_root, kind, horizon, bounded):
-    """Stage N-1's own Riccati function (stage 0's at N = 1), and stage N-2's for the
-    position of relative degree two, in the C: replay and closed loop against the Python
-    reference (the dock within reach of the bounded forces, 0.2 m in 0.6 s)."""
+    """Stage N-1's own Riccati function (stage 0's at N = 1), stage N-2's for the terminal
+    position of relative degree two, and the path position's rows two stages ahead (stage
+    N-1 without them), in the C: replay and closed loop against the Python reference (the
+    dock within reach of the bounded forces, 0.2 m in 0.6 s)."""
     report = verify(linear_cart(kind, bounded=bounded, horizon=horizon, target=0.2),
                     root=build_root)
     assert report["passed"], report["failures"]
@@ -150,7 +179,7 @@ def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, horizon=6, **kwargs):
 
 
 @pytest.mark.parametrize("expr_of,kwargs,message", [
-    (lambda pr: pr.x_sym[0] - 1.0, {}, "relative degree above one"),
+    (lambda pr: pr.x_sym[0] - 1.0, {"horizon": 1}, "relative degree above N = 1"),
     (lambda pr: pr.x_sym[0], {"stage": "terminal", "horizon": 1}, "relative degree above N = 1"),
     (lambda pr: pr.x_sym[0], {"stage": "terminal", "extra": True},
      "3 rows on stage N - 2, more than the 2 inputs"),

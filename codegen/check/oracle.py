@@ -176,18 +176,16 @@ def sample_violations(problem: Problem, run, soft: bool = False) -> np.ndarray:
     path and first-stage constraints at the sample's state and applied input (0 where every
     one holds). Terminal constraints hold on the predictions: the solvers report those.
     soft: the soft constraints instead of the hard ones."""
-    from ..derive.constraints import on_states_only, violation
+    from ..derive.constraints import equality_delay, violation
     hard = [c for c in problem.general_constraints
             if (c.soft is not None) == soft and c.stage != "terminal"]
     out = np.zeros(len(run.t))
-    # a hard equality on states holds from x_1 on (the start is given, not decided)
-    def later(c):
-        return c.is_hard_equality and on_states_only(problem, c)
+    # a hard equality on states of relative degree k holds from x_k on (the states before
+    # are the start's, not decided)
     params = np.tile(problem.default_parameters()[:, None], len(run.t))
-    for group, first in (([c for c in hard if not later(c)], 0),
-                         ([c for c in hard if later(c)], 1)):
-        if not group:
-            continue
+    delays = {c.name: equality_delay(problem, c) for c in hard}
+    for first in sorted(set(delays.values())):
+        group = [c for c in hard if delays[c.name] == first]
         v = ca.SX(0)
         for c in group:
             v = ca.fmax(v, violation(c, c.expr))

@@ -32,6 +32,7 @@ merit at the boundary slope (`equality_l1`).
 from __future__ import annotations
 
 import math
+import weakref
 
 import casadi as ca
 
@@ -122,11 +123,11 @@ def on_states_only(problem: Problem, c: Constraint) -> bool:
     return not ca.depends_on(c.expr, problem.u_sym)
 
 
-def terminal_rows(problem: Problem, c: Constraint, step: ca.Function, k: int, x: ca.SX,
-                  refs: ca.SX, th: ca.SX, dtau: ca.SX, us: list | None = None) -> ca.SX:
-    """c - value of a terminal equality, c(x_N, ref_N), as an expression of x = x_{N-k+1}
-    (k = 1: x_N itself) through k - 1 steps of the model x + dtau step(x, u, ref, dtau,
-    params), refs the k references ref_{N-k+1}..ref_N stacked, us the k - 1 inputs of those
+def ahead_rows(problem: Problem, c: Constraint, step: ca.Function, k: int, x: ca.SX,
+               refs: ca.SX, th: ca.SX, dtau: ca.SX, us: list | None = None) -> ca.SX:
+    """c - value of a hard equality on states alone at the state k - 1 steps after x (k = 1:
+    at x itself), through the model's step x + dtau step(x, u, ref, dtau, params): refs the
+    k references of those states stacked (the last one c's), us the k - 1 inputs of the
     steps (zeros when omitted: rows of relative degree k do not depend on them)."""
     nref, y = problem.nref, x
     for j in range(k - 1):
@@ -137,28 +138,59 @@ def terminal_rows(problem: Problem, c: Constraint, step: ca.Function, k: int, x:
                          [y, refs[(k - 1) * nref:k * nref]])[0]
 
 
-def terminal_degree(problem: Problem, c: Constraint, step: ca.Function) -> int | None:
-    """The relative degree of a terminal equality through the model's step: the fewest
-    stages back from x_N whose input moves it, at most the horizon (None: no input of the
-    horizon moves it). Its rows are kept on stage N - degree (ocp.riccati_stages)."""
-    nx, nu, nref = problem.nx, problem.nu, problem.nref
-    x, th, dtau = ca.SX.sym("x", nx), problem.param_sym, ca.SX.sym("dtau")
-    for k in range(1, min(problem.N, nx) + 1):  # structurally, a degree is at most nx
-        us = [ca.SX.sym(f"u{j}", nu) for j in range(k)]
-        g = terminal_rows(problem, c, step, k + 1, x, ca.SX.sym("refs", (k + 1) * nref), th,
-                          dtau, us)
-        if any(ca.depends_on(g, u) for u in us):
-            return k
-    return None
+_DEGREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def terminal_stage_rows(problem: Problem, c: Constraint, step: ca.Function,
-                        k: int) -> ca.SX:
-    """The rows of a terminal equality of relative degree k on its stage N - k, in the
-    problem's own x, u (references all ref, dtau 1): what validation checks for rank."""
+def state_degree(problem: Problem, c: Constraint) -> int | None:
+    """The relative degree through the model's step of a hard equality on states alone: the
+    fewest steps after which an input moves it, at most the horizon (None: no input of the
+    horizon moves it). Its rows are kept on the stage that many steps before each state it
+    holds on (ocp.riccati_stages). Validation requires one degree for all its entries."""
+    degrees = entry_degrees(problem, c)
+    return None if None in degrees else min(degrees)
+
+
+def entry_degrees(problem: Problem, c: Constraint) -> list:
+    """state_degree of each entry of c, cached per problem, constraint and horizon."""
+    cache = _DEGREES.setdefault(problem, {})
+    key = (id(c), problem.N)
+    if key not in cache:
+        from .ocp import OcpFunctions  # ocp builds on this module: imported when called
+        step = OcpFunctions(problem).increment
+        nx, nu, nref = problem.nx, problem.nu, problem.nref
+        x, th, dtau = ca.SX.sym("x", nx), problem.param_sym, ca.SX.sym("dtau")
+        out = [None] * c.size
+        for k in range(1, min(problem.N, nx) + 1):  # structurally, a degree is at most nx
+            us = [ca.SX.sym(f"u{j}", nu) for j in range(k)]
+            g = ahead_rows(problem, c, step, k + 1, x, ca.SX.sym("refs", (k + 1) * nref), th,
+                           dtau, us)
+            for e in range(c.size):
+                if out[e] is None and any(ca.depends_on(g[e], u) for u in us):
+                    out[e] = k
+            if None not in out:
+                break
+        cache[key] = out
+    return cache[key]
+
+
+def state_stage_rows(problem: Problem, c: Constraint, k: int) -> ca.SX:
+    """The rows of a hard equality on states of relative degree k on the stage k steps
+    before the state it holds on, in the problem's own x, u (references all ref, dtau 1):
+    what validation checks for rank."""
+    from .ocp import OcpFunctions
     refs = ca.repmat(problem.ref_sym, k + 1, 1)
-    return terminal_rows(problem, c, step, k + 1, problem.x_sym, refs, problem.param_sym,
-                         ca.DM(1.0), [problem.u_sym] + [ca.DM.zeros(problem.nu, 1)] * (k - 1))
+    return ahead_rows(problem, c, OcpFunctions(problem).increment, k + 1, problem.x_sym, refs,
+                      problem.param_sym, ca.DM(1.0),
+                      [problem.u_sym] + [ca.DM.zeros(problem.nu, 1)] * (k - 1))
+
+
+def equality_delay(problem: Problem, c: Constraint) -> int:
+    """The first state a path or first-stage constraint holds on: x_0, but x_k for a hard
+    equality on states alone of relative degree k (x_0..x_{k-1} no input of the horizon
+    moves). Terminal constraints hold at x_N."""
+    if c.is_hard_equality and c.stage != "terminal" and on_states_only(problem, c):
+        return state_degree(problem, c) or 0
+    return 0
 
 
 def equality_l1(problem: Problem, xs, us, ps, th) -> ca.SX:
@@ -182,14 +214,14 @@ def violation(c: Constraint, g: ca.SX) -> ca.SX:
     return out
 
 
-def stage_indices(c: Constraint, N: int, shifted: bool = False):
+def stage_indices(c: Constraint, N: int, delay: int = 0):
     """(stage, input stage) of every stage c holds on over a horizon of N: path 0..N-1,
-    first 0, terminal N (whose expression uses no input: the last one is passed); shifted
-    (a hard equality on states: kept from x_1 on) path 1..N, first 1."""
-    stages = {"path": range(N), "first": [0], "terminal": [N]}[c.stage]
-    if shifted:
-        return [(i + 1, i) for i in stages]
-    return [(i, min(i, N - 1)) for i in stages]
+    first 0, terminal N (whose expression uses no input: the last one is passed); with a
+    delay k (a hard equality on states of relative degree k: equality_delay) path k..N,
+    first k."""
+    stages = {"path": range(N - delay + 1) if delay else range(N), "first": [0],
+              "terminal": [N]}[c.stage]
+    return [(i + delay, min(i + delay, N - 1)) for i in stages]
 
 
 def along(problem: Problem, c: Constraint, xs, us, ps, th) -> list:
@@ -197,8 +229,8 @@ def along(problem: Problem, c: Constraint, xs, us, ps, th) -> list:
     predicted states xs (x_0..x_N), the stage inputs us and the stage references ps."""
     g = ca.Function("g", [problem.x_sym, problem.u_sym, problem.ref_sym, problem.param_sym],
                     [c.expr])
-    shifted = c.is_hard_equality and c.stage != "terminal" and on_states_only(problem, c)
-    return [(i, g(xs[i], us[j], ps[i], th)) for i, j in stage_indices(c, len(us), shifted)]
+    return [(i, g(xs[i], us[j], ps[i], th))
+            for i, j in stage_indices(c, len(us), equality_delay(problem, c))]
 
 
 def of_stage(problem: Problem, stage: str) -> list[Constraint]:

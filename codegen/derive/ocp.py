@@ -477,32 +477,49 @@ class OcpFunctions:
         return any(constraints.on_states_only(self.problem, c)
                    for c in constraints.hard_equalities(self.problem))
 
-    @cached_property
-    def terminal_degrees(self) -> dict[str, int]:
-        """The relative degree (through the model's step) of every hard terminal equality,
-        by name: its rows are kept on stage N - degree (validated: at most N)."""
-        pr = self.problem
-        return {c.name: constraints.terminal_degree(pr, c, self.increment)
-                for c in constraints.hard_equalities(pr, ("terminal",))}
+    def stage_equalities(self, i: int | None) -> tuple[list, list]:
+        """The hard equality rows of stage i's Riccati function (None: of the stages that
+        share riccati_backward): (mixed, ahead), mixed the equalities that use inputs (path;
+        first on stage 0), ahead (c, k) the ones on states alone, of relative degree k,
+        whose rows the stage keeps at x_{i+k} as functions of x_{i+1}: a path one while
+        i <= N - k (it holds on x_k..x_N), a first-stage one on stage 0 (at x_k), a terminal
+        one on stage N - k."""
+        pr, N = self.problem, self.N
+        mixed, ahead = [], []
+        for c in constraints.hard_equalities(pr):
+            if not constraints.on_states_only(pr, c):
+                if c.stage == "path" or (c.stage == "first" and i == 0):
+                    mixed.append(c)
+                continue
+            k = constraints.state_degree(pr, c)
+            keep = {"path": i is None or i <= N - k, "first": i == 0,
+                    "terminal": i is not None and i == N - k}[c.stage]
+            if keep:
+                ahead.append((c, k))
+        return mixed, ahead
 
     @cached_property
     def riccati_stages(self) -> dict[int, str]:
-        """The stages whose Riccati stage function is their own, with its name suffix: stage
-        0 ("first") where first-stage constraints add to its cost or rows, stage N - k
-        ("last" for k = 1, "last_k" else) where terminal equalities of relative degree k add
-        rows (stage 0's function where N - k = 0). The other stages share riccati_backward."""
-        own = {0: "first"} if constraints.of_stage(self.problem, "first") else {}
-        for k in sorted(set(self.terminal_degrees.values())):
-            own.setdefault(self.N - k, "first" if k == self.N else
-                           "last" if k == 1 else f"last_{k}")
-        return dict(sorted(own.items()))
+        """The stages whose Riccati stage function is their own, with its name suffix ("first"
+        for stage 0, "last" for N-1, "last_j" for N-j): stage 0 where first-stage
+        constraints add to its cost or rows, stage N - k where terminal equalities of
+        relative degree k add rows, stages N-k+1..N-1 where a path equality of degree k no
+        longer has a state to reach. The other stages share riccati_backward."""
+        pr, N = self.problem, self.N
+        own = {0} if constraints.of_stage(pr, "first") else set()
+        for c in constraints.hard_equalities(pr):
+            if constraints.on_states_only(pr, c) and c.stage != "first":
+                k = constraints.state_degree(pr, c)
+                own |= {N - k} if c.stage == "terminal" else set(range(N - k + 1, N))
+        return {i: "first" if i == 0 else "last" if i == N - 1 else f"last_{N - i}"
+                for i in sorted(own)}
 
     def riccati_backward_own(self, hessian: str = "gauss_newton",
                              factors: bool = False) -> dict[int, ca.Function]:
-        """riccati_backward of each stage of riccati_stages: the first-stage constraints'
-        terms and rows on stage 0, the rows of the terminal equalities of relative degree k on
-        stage N - k (at x_N through k - 1 steps of the model: their `ref_ahead` takes the k
-        references ref_{N-k+1}..ref_N)."""
+        """riccati_backward of each stage of riccati_stages, with its own rows
+        (stage_equalities) and, on stage 0, the first-stage constraints' terms; its
+        `ref_ahead` takes as many references from ref_{i+1} on as its rows' largest
+        relative degree (the C passes the same pointer into the stage references)."""
         return self._riccati_functions(hessian, factors)[2]
 
     def _riccati_functions(self, hessian: str, factors: bool = False):
@@ -546,31 +563,23 @@ class OcpFunctions:
         # a state equality's rows are taken at the next stage's predicted state and reference
         # (x_{i+1} = x_i + dtau Phi of the same linearization), inputs of the stage function
         ahead = bool(self.state_equality_rows)
-        x_ahead, p_ahead = ca.SX.sym("x_next", nx), ca.SX.sym("ref_next", pr.nref)
+        x_ahead = ca.SX.sym("x_next", nx)
 
-        def equality_rows(stages, degree, p_more):
-            """(Cx, Cu, c) of the hard equalities on the stage: a mixed one by its own
-            Jacobians, a state one at x_{i+1} by its Jacobian there times A and B, and the
-            terminal ones of relative degree `degree` at x_N as functions of x_{i+1} (the
-            references of the stages after i+1 in p_more)."""
-            mixed = [c for c in constraints.hard_equalities(pr, stages)
-                     if not constraints.on_states_only(pr, c)]
-            state = [c for c in constraints.hard_equalities(pr, stages)
-                     if constraints.on_states_only(pr, c)]
+        def equality_rows(i, p_ahead):
+            """(Cx, Cu, c) of the hard equalities on stage i (stage_equalities): a mixed one
+            by its own Jacobians, one on states of degree k at x_{i+k} as a function of
+            x_{i+1} (k - 1 model steps on, p_ahead the references ref_{i+1}..), by its
+            Jacobian at x_{i+1} times A and B."""
+            mixed, state = self.stage_equalities(i)
             Cx, Cu, vals = [], [], []
             for c in mixed:
                 g = c.expr - ca.DM(list(c.lower))
                 Cx.append(ca.jacobian(g, x))
                 Cu.append(ca.jacobian(g, u))
                 vals.append(g)
-            ahead_rows = [ca.substitute([c.expr - ca.DM(list(c.lower))], [x, p],
-                                        [x_ahead, p_ahead])[0] for c in state]
-            ahead_rows += [constraints.terminal_rows(pr, c, self.increment, degree, x_ahead,
-                                                     ca.vertcat(p_ahead, p_more), th, dtau)
-                           for c in constraints.hard_equalities(pr, ("terminal",))
-                           if self.terminal_degrees[c.name] == degree]
-            if ahead_rows:  # at the next stage's predicted state and reference
-                g = ca.vertcat(*ahead_rows)
+            if state:  # at the next stage's predicted state and references
+                g = ca.vertcat(*[constraints.ahead_rows(pr, c, self.increment, k, x_ahead,
+                                                        p_ahead, th, dtau) for c, k in state])
                 D = ca.jacobian(g, x_ahead)
                 Cx.append(ca.mtimes(D, A))
                 Cu.append(ca.mtimes(D, B))
@@ -579,10 +588,9 @@ class OcpFunctions:
                 return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
             return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
 
-        def backward(name, stages, rows, degree=0):
+        def backward(name, stages, i):
             """The stage function whose cost takes the constraint terms of `stages` and whose
-            equality rows are those of the hard equalities on `rows` and of the terminal ones
-            of relative degree `degree` (0: none)."""
+            equality rows are stage i's (None: the stages that share it)."""
             hess = convexified(pr.stage_cost, z, model, stages)
             Q, S, R = hess[:nx, :nx], hess[:nx, nx:], hess[nx:, nx:]
             BP = ca.mtimes(B.T, Pm)
@@ -590,8 +598,9 @@ class OcpFunctions:
             Rux = S.T + ca.mtimes(BP, A)
             rhs = ca.horzcat(Rux, ca.mtimes(B.T, pv) - r)
             L, d = ldl_factor(Ruu)
-            p_more = ca.SX.sym("ref_later", max(degree - 1, 0) * pr.nref)
-            Cx, Cu, c = equality_rows(rows, degree, p_more)
+            blocks = max([k for _, k in self.stage_equalities(i)[1]], default=1)
+            p_ahead = ca.SX.sym("ref_next", blocks * pr.nref)  # ref_{i+1}..ref_{i+blocks}
+            Cx, Cu, c = equality_rows(i, p_ahead)
             if c.numel() == 0:
                 sol = ldl_apply(L, d, rhs)
                 K, k = -sol[:, :nx], -sol[:, nx]
@@ -613,7 +622,7 @@ class OcpFunctions:
             if factors:
                 outs.append(ca.densify(pack_factor(L, d)))
                 names.append("LD")
-            extra = [x_ahead, ca.vertcat(p_ahead, p_more)] if ahead else []
+            extra = [x_ahead, p_ahead] if ahead else []
             return ca.Function(name,
                                [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r] + extra,
                                outs, ["x", "u", "p", "dtau", "params", "weights", "lam", "A",
@@ -625,13 +634,10 @@ class OcpFunctions:
         terminal = ca.Function(f"{name}_terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
-        own = {}
-        for i in self.riccati_stages:
-            stages = ("path", "first") if i == 0 else ("path",)
-            own[i] = backward(f"{name}_riccati_backward_{self.riccati_stages[i]}", stages,
-                              stages, self.N - i if self.N - i in self.terminal_degrees.values()
-                              else 0)
-        return terminal, backward(f"{name}_riccati_backward", ("path",), ("path",)), own
+        own = {i: backward(f"{name}_riccati_backward_{suffix}",
+                           ("path", "first") if i == 0 else ("path",), i)
+               for i, suffix in self.riccati_stages.items()}
+        return terminal, backward(f"{name}_riccati_backward", ("path",), None), own
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:

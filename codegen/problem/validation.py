@@ -201,29 +201,18 @@ def _constraints(pr: Problem) -> None:
     _hard_equalities(pr)
 
 
-def _input_rows(pr: Problem, c) -> ca.SX:
-    """The rows a hard equality puts on a stage's inputs: its expression if it uses an input,
-    else (a state equality, kept from x_1 on) its rate along the model, whose dependence on
-    the inputs is that of c(x_next) (relative degree one)."""
-    if ca.depends_on(c.expr, pr.u_sym):
-        return c.expr
-    return ca.mtimes(ca.jacobian(c.expr, pr.x_sym), pr.dynamics)
-
-
 def _hard_equalities(pr: Problem) -> None:
     """Hard equalities are solved stage by stage by the Riccati sweep: each stage's rows must
     be solvable for its inputs (no more rows than inputs, full structural rank in the
-    inputs), so a state equality on the path must reach the inputs within one step, and a
-    terminal one within the horizon (its rows kept on stage N - k, k its relative degree
-    through the model's step)."""
+    inputs), so an equality on states alone must reach the inputs within the horizon (its
+    rows kept k stages before each state it holds on, k its relative degree through the
+    model's step: one for all its entries)."""
     from ..derive import constraints
     from ..derive.ocp import OcpFunctions  # derive builds on problem: imported when called
 
     hard = [c for c in pr.general_constraints if c.is_hard_equality]
     if not hard:
         return
-    step = OcpFunctions(pr).increment
-    degrees = {}
     for c in hard:
         where = f"constraint {c.name!r}"
         uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
@@ -231,38 +220,35 @@ def _hard_equalities(pr: Problem) -> None:
             raise ProblemError(
                 f"{where}: hard, with entries on states alone and entries on inputs (kept at "
                 "different stages); declare the state entries as a constraint of their own")
-        if c.stage == "terminal":
-            degrees[c.name] = constraints.terminal_degree(pr, c, step)
-            if degrees[c.name] is None:
-                raise ProblemError(
-                    f"{where}: hard, at x_N, which no input of the horizon moves (relative "
-                    f"degree above N = {pr.N} through the model); lengthen the horizon, or "
-                    "declare it soft with a weight")
+        if any(uses_inputs):
             continue
-        rows = _input_rows(pr, c)
-        for k in range(c.size):
-            if not ca.depends_on(rows[k], pr.u_sym):
+        degrees = constraints.entry_degrees(pr, c)
+        for k, degree in enumerate(degrees):
+            if degree is None:
                 raise ProblemError(
                     f"{where}" + (f" entry {k}" if c.size > 1 else "") + ": hard, on states "
-                    "that no input moves within one step (relative degree above one); "
-                    "constrain its rate instead, or declare it soft with a weight")
-    # the rows of each stage function: every stage, stage 0, and stage N - k for the terminal
-    # equalities of relative degree k (at N - k = 0 with stage 0's)
-    ends = {pr.N - k for k in degrees.values()}
-    sets = [(("path",), None, "every stage")]
-    for i in sorted(ends | {0}):
-        label = ("the only stage" if pr.N == 1 else "the first stage") if i == 0 else \
-            "the last stage" if i == pr.N - 1 else f"stage N - {pr.N - i}"
-        sets.append(((("path", "first") if i == 0 else ("path",)), pr.N - i, label))
-    for stages, k, label in sets:
-        rows = [_input_rows(pr, c) for c in hard if c.stage in stages]
-        rows += [constraints.terminal_stage_rows(pr, c, step, k) for c in hard
-                 if c.stage == "terminal" and degrees[c.name] == k]
+                    f"that no input of the horizon moves (relative degree above N = {pr.N} "
+                    "through the model); lengthen the horizon, constrain its rate instead, or "
+                    "declare it soft with a weight")
+        if len(set(degrees)) > 1:
+            raise ProblemError(
+                f"{where}: hard, with entries of relative degrees {sorted(set(degrees))} (kept "
+                "at different stages); declare them as constraints of their own")
+    # the rows of each Riccati stage function: the stages that share one, and each that has
+    # its own (stage 0, the ends of the horizon)
+    ocp = OcpFunctions(pr)
+    N = pr.N
+    for i in [None] + list(ocp.riccati_stages):
+        mixed, state = ocp.stage_equalities(i)
+        rows = [c.expr for c in mixed]
+        rows += [constraints.state_stage_rows(pr, c, k) for c, k in state]
         if not rows:
             continue
+        label = "every stage" if i is None else \
+            ("the only stage" if N == 1 else "the first stage") if i == 0 else \
+            "the last stage" if i == N - 1 else f"stage N - {N - i}"
         E = ca.vertcat(*rows)
-        names = ", ".join(repr(c.name) for c in hard if c.stage in stages
-                          or c.stage == "terminal" and degrees[c.name] == k)
+        names = ", ".join(repr(c.name) for c in mixed + [c for c, _ in state])
         if E.numel() > pr.nu:
             raise ProblemError(
                 f"hard equality constraints {names}: {E.numel()} rows on {label}, more than "

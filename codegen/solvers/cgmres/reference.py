@@ -71,9 +71,10 @@ class CGMRESController:
             self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
             # stage -> (its own function, the references its ref_ahead takes)
             self._backward_own = {
-                i: (evaluator(f), f.numel_in("ref_ahead") // self.nref
-                    if self.nref and "ref_ahead" in f.name_in() else 1)
+                i: (evaluator(f), _ahead_blocks(f, self.nref))
                 for i, f in self.ocp.riccati_backward_own(options.hessian, reuse).items()}
+            self._backward_blocks = _ahead_blocks(
+                self.ocp.riccati_backward(options.hessian, reuse), self.nref)
             self._forward = evaluator(self.ocp.riccati_forward)
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
@@ -515,7 +516,7 @@ class CGMRESController:
         pv = np.zeros(nx)
         K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
-            backward, refs = self._backward_own.get(i, (self._backward, 1))
+            backward, refs = self._backward_own.get(i, (self._backward, self._backward_blocks))
             ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 1 + refs) * nr]) \
                 if self._ahead else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
@@ -810,3 +811,9 @@ def bound_kind(inp) -> int:
     return BOTH if lo and hi else LOWER if lo else UPPER if hi else NONE
 
 
+def _ahead_blocks(f, nref: int) -> int:
+    """How many stage references (from ref_{i+1} on) a Riccati stage function's ref_ahead
+    takes: its rows' largest relative degree (1 without such an input)."""
+    if not nref or "ref_ahead" not in f.name_in():
+        return 1
+    return f.numel_in("ref_ahead") // nref
