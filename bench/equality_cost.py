@@ -20,13 +20,17 @@ from codegen.problem import load_problem  # noqa: E402
 from codegen.solvers.cgmres.options import CONSTRAINED_BUDGET  # noqa: E402
 from codegen.studies.vehicles import instructions  # noqa: E402
 
-PAIRS = (("falcon_no_sway", "falcon_cgmres"), ("falcon_bow_thruster", "falcon_cgmres"),
-         ("falcon_terminal_position", "falcon_cgmres"), ("quadrotor_no_yaw_rate", "quadrotor"))
+# (example, its vehicle, the scenarios of both: None for their first; the lane's first ones
+# start off it, where the re-initializations after its infeasible samples would count)
+PAIRS = (("falcon_no_sway", "falcon_cgmres", None), ("falcon_bow_thruster", "falcon_cgmres", None),
+         ("falcon_terminal_position", "falcon_cgmres", None),
+         ("falcon_lane", "falcon_cgmres", ("sine-on-lane", "sine")),
+         ("quadrotor_no_yaw_rate", "quadrotor", None))
 
 
-def per_update(name: str, root: Path, **options) -> float:
+def per_update(name: str, root: Path, scenario: str | None = None, **options) -> float:
     problem = load_problem(ROOT / "examples" / f"{name}.py")
-    scenario = list(problem.scenarios)[0]
+    scenario = scenario or list(problem.scenarios)[0]
     return instructions(generated_for(problem, scenario, None, root, "cgmres", **options), root)
 
 
@@ -35,9 +39,9 @@ def main() -> None:
     print("| example | instructions / update | its vehicle, unconstrained, same budget | rows' "
           "share |")
     print("|---|---|---|---|")
-    for example, vehicle in PAIRS:
-        ours = per_update(example, root)
-        plain = per_update(vehicle, root, **CONSTRAINED_BUDGET)
+    for example, vehicle, scenarios in PAIRS:
+        ours = per_update(example, root, scenarios and scenarios[0])
+        plain = per_update(vehicle, root, scenarios and scenarios[1], **CONSTRAINED_BUDGET)
         print(f"| {example} | {ours:,.0f} | {plain:,.0f} | {100 * (ours / plain - 1):+.1f} % |")
 
 

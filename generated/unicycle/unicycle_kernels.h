@@ -264,98 +264,27 @@ static inline void cholesky_solve(const real *L, int n, real *x)
 }
 
 /* ---- box-constrained QP by a fixed-iteration interior point (Mehrotra) ------------------- */
-/* min 1/2 d'Hd + g'd s.t. lo < d < hi and the rows A d <= b (codegen/solvers/numerics.py
- * box_qp). */
+/* min 1/2 d'Hd + g'd s.t. lo < d < hi (codegen/solvers/numerics.py
+ * box_qp without rows: this problem's QPs have none). */
 #define BOX_QP_START_INSET R(0.05)  /* the start lies this fraction of the box inside */
 #define BOX_QP_SCALE_FLOOR R(1e-12) /* smallest initial multiplier */
-#define BOX_QP_ROW_MU_FLOOR R(1e-10) /* with rows: complementarity floor (of the first mu) */
 
 typedef struct {
     int n;
     real *H, *K, *g;                        /* n x n row-major, Cholesky factor, gradient */
     real *d, *zl, *zu, *sl, *su;            /* the step, multipliers, slacks */
     real *r, *rl, *ru, *dd, *dzl, *dzu;     /* residuals and directions */
-    int nrow;                               /* rows A d <= b (0: none) */
-    const real *A, *b;                      /* nrow x n row-major, nrow */
-    real *W;                                /* K^-1 A' (nrow x n, row j = K^-1 a_j) */
-    real *S;                                /* the rows' Schur complement, its LDL' (nrow^2) */
-    real *sg, *zg, *rp, *rg, *dsg, *dzg;    /* per row: slack, multiplier, primal residual
-                                             * A d + sg - b (kept as a variable: recomputed,
-                                             * it is rounding noise against a tiny slack),
-                                             * complementarity target, directions */
-    real *t;                                /* scratch (nrow) */
 } box_qp_ws;
 
-/* In-place LDL' of the small symmetric positive definite S (r x r, row-major: unit lower L
- * below the diagonal, D on it; numerics.py _ldl), and x = S^-1 x. */
-static inline void box_qp_ldl(real *S, int r)
-{
-    int i, j, k;
-    for (j = 0; j < r; ++j) {
-        real dj = S[j * r + j];
-        for (k = 0; k < j; ++k) {
-            dj -= S[j * r + k] * S[j * r + k] * S[k * r + k];
-        }
-        S[j * r + j] = dj;
-        for (i = j + 1; i < r; ++i) {
-            real lij = S[i * r + j];
-            for (k = 0; k < j; ++k) {
-                lij -= S[i * r + k] * S[j * r + k] * S[k * r + k];
-            }
-            S[i * r + j] = lij / dj;
-        }
-    }
-}
-
-static inline void box_qp_ldl_solve(const real *S, int r, real *x)
-{
-    int i, k;
-    for (i = 0; i < r; ++i) {
-        for (k = 0; k < i; ++k) {
-            x[i] -= S[i * r + k] * x[k];
-        }
-    }
-    for (i = 0; i < r; ++i) {
-        x[i] = x[i] / S[i * r + i];
-    }
-    for (i = r - 1; i >= 0; --i) {
-        for (k = i + 1; k < r; ++k) {
-            x[i] -= S[k * r + i] * x[k];
-        }
-    }
-}
-
-/* Newton direction of the box QP for complementarity targets rl, ru and q->rg; the rows'
- * curvature A' diag(zg/sg) A enters by Woodbury, stable however large it grows. */
+/* Newton direction of the box QP for complementarity targets rl, ru. */
 static inline void box_qp_direction(const box_qp_ws *q)
 {
     const int n = q->n;
-    int i, j;
+    int i;
     for (i = 0; i < n; ++i) {
         q->dd[i] = -q->r[i] + q->rl[i] / q->sl[i] - q->ru[i] / q->su[i];
     }
-    for (j = 0; j < q->nrow; ++j) {
-        const real c = (q->rg[j] + q->zg[j] * q->rp[j]) / q->sg[j];
-        for (i = 0; i < n; ++i) {
-            q->dd[i] -= q->A[j * n + i] * c;
-        }
-    }
     cholesky_solve(q->K, n, q->dd);
-    if (q->nrow > 0) {
-        for (j = 0; j < q->nrow; ++j) {
-            q->t[j] = dot(q->A + j * n, q->dd, n);
-        }
-        box_qp_ldl_solve(q->S, q->nrow, q->t);
-        for (j = 0; j < q->nrow; ++j) {
-            for (i = 0; i < n; ++i) {
-                q->dd[i] -= q->W[j * n + i] * q->t[j];
-            }
-        }
-        for (j = 0; j < q->nrow; ++j) {
-            q->dsg[j] = -q->rp[j] - dot(q->A + j * n, q->dd, n);
-            q->dzg[j] = (q->rg[j] - q->zg[j] * q->dsg[j]) / q->sg[j];
-        }
-    }
     for (i = 0; i < n; ++i) {
         q->dzl[i] = (q->rl[i] - q->zl[i] * q->dd[i]) / q->sl[i];
         q->dzu[i] = (q->ru[i] + q->zu[i] * q->dd[i]) / q->su[i];
@@ -384,32 +313,19 @@ static inline real box_qp_max_step(const box_qp_ws *q, real fraction)
             a = s < a ? s : a;
         }
     }
-    for (i = 0; i < q->nrow; ++i) {
-        if (q->dsg[i] < R(0.0)) {
-            const real s = fraction * (-q->sg[i] / q->dsg[i]);
-            a = s < a ? s : a;
-        }
-    }
-    for (i = 0; i < q->nrow; ++i) {
-        if (q->dzg[i] < R(0.0)) {
-            const real s = fraction * (-q->zg[i] / q->dzg[i]);
-            a = s < a ? s : a;
-        }
-    }
     return a;
 }
 
 /* The step in q->d after `iterations` Mehrotra predictor-corrector iterations (strictly
- * interior iterates in the box; the rows' slacks start positive whatever d: an infeasible
- * start whose residuals shrink by the step length; lo < hi; rows with a != 0). A matrix that
- * is not positive definite gives d = 0. */
+ * interior iterates in the box; lo < hi). A matrix that is not
+ * positive definite gives d = 0. */
 static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, int iterations,
                           real fraction, real regularization)
 {
-    const int n = q->n, nr = q->nrow;
-    real diag = R(1.0), scale = BOX_QP_SCALE_FLOOR, reg, floor = R(0.0);
-    const real nc = (real)(2 * n + nr);
-    int i, j, k, it;
+    const int n = q->n;
+    real diag = R(1.0), scale = BOX_QP_SCALE_FLOOR, reg;
+    const real nc = (real)(2 * n);
+    int i, j, it;
     for (i = 0; i < n; ++i) {
         const real h = q->H[i * n + i] < R(0.0) ? -q->H[i * n + i] : q->H[i * n + i];
         diag = h > diag ? h : diag;
@@ -435,25 +351,8 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
         q->sl[i] = q->d[i] - lo[i];
         q->su[i] = hi[i] - q->d[i];
     }
-    for (j = 0; j < nr; ++j) {
-        const real *a = q->A + j * n;
-        real span = R(0.0), amax = R(0.0), ad = R(0.0), gap;
-        for (i = 0; i < n; ++i) {
-            const real ai = a[i] < R(0.0) ? -a[i] : a[i];
-            span += ai * (hi[i] - lo[i]);
-            amax = ai > amax ? ai : amax;
-            ad += a[i] * q->d[i];
-        }
-        gap = q->b[j] - ad;
-        q->sg[j] = BOX_QP_START_INSET * span;
-        q->sg[j] = gap > q->sg[j] ? gap : q->sg[j];
-        q->sg[j] = q->sg[j] > BOX_QP_SCALE_FLOOR ? q->sg[j] : BOX_QP_SCALE_FLOOR;
-        q->zg[j] = amax > R(0.0) ? scale / amax : scale;
-        q->rp[j] = ad + q->sg[j] - q->b[j];
-    }
     for (it = 0; it < iterations; ++it) {
         real mu = R(0.0), mu_aff = R(0.0), a, sigma, target;
-        int frozen;
         for (i = 0; i < n; ++i) {
             real s = q->g[i] - q->zl[i] + q->zu[i];
             for (j = 0; j < n; ++j) {
@@ -462,20 +361,7 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             q->r[i] = s + reg * q->d[i];
             mu += q->zl[i] * q->sl[i] + q->zu[i] * q->su[i];
         }
-        for (j = 0; j < nr; ++j) {
-            for (i = 0; i < n; ++i) {
-                q->r[i] += q->A[j * n + i] * q->zg[j];
-            }
-            mu += q->zg[j] * q->sg[j];
-        }
         mu = mu / nc;
-        if (nr > 0 && floor == R(0.0)) {
-            floor = BOX_QP_ROW_MU_FLOOR * mu;
-        }
-        /* with rows, once mu is at the floor the iterate stays (numerics.py: steps past
-         * convergence at a degenerate vertex are rounding-driven); computed all the same,
-         * so that the time does not depend on the data */
-        frozen = nr > 0 && !(mu > floor);
         for (i = 0; i < n; ++i) {
             for (j = 0; j < n; ++j) {
                 q->K[i * n + j] = q->H[i * n + j];
@@ -483,24 +369,9 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             q->K[i * n + i] += reg + q->zl[i] / q->sl[i] + q->zu[i] / q->su[i];
         }
         if (!cholesky(q->K, n)) {
-            if (frozen) {
-                continue;
-            }
             fill(q->d, R(0.0), n);  /* not positive definite (non-finite data): no step */
             return;
         }
-        for (j = 0; j < nr; ++j) {
-            copy(q->W + j * n, q->A + j * n, n);
-            cholesky_solve(q->K, n, q->W + j * n);
-        }
-        for (j = 0; j < nr; ++j) {
-            for (k = 0; k < nr; ++k) {
-                q->S[j * nr + k] = (j == k ? q->sg[j] / q->zg[j] : R(0.0)) +
-                                   dot(q->A + j * n, q->W + k * n, n);
-            }
-            q->rg[j] = -q->zg[j] * q->sg[j];
-        }
-        box_qp_ldl(q->S, nr);
         for (i = 0; i < n; ++i) {
             q->rl[i] = -q->zl[i] * q->sl[i];
             q->ru[i] = -q->zu[i] * q->su[i];
@@ -511,26 +382,14 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             mu_aff += (q->sl[i] + a * q->dd[i]) * (q->zl[i] + a * q->dzl[i]) +
                       (q->su[i] - a * q->dd[i]) * (q->zu[i] + a * q->dzu[i]);
         }
-        for (j = 0; j < nr; ++j) {
-            mu_aff += (q->sg[j] + a * q->dsg[j]) * (q->zg[j] + a * q->dzg[j]);
-        }
         mu_aff = mu_aff / nc;
         sigma = (mu_aff / mu) * (mu_aff / mu) * (mu_aff / mu);
         target = sigma * mu;
-        if (target < floor) {
-            target = floor;
-        }
-        for (j = 0; j < nr; ++j) {
-            q->rg[j] = -q->zg[j] * q->sg[j] + target - q->dsg[j] * q->dzg[j];
-        }
         for (i = 0; i < n; ++i) {
             q->rl[i] = -q->zl[i] * q->sl[i] + target - q->dd[i] * q->dzl[i];
             q->ru[i] = -q->zu[i] * q->su[i] + target + q->dd[i] * q->dzu[i];
         }
         box_qp_direction(q);
-        if (frozen) {
-            continue;
-        }
         a = box_qp_max_step(q, fraction);
         for (i = 0; i < n; ++i) {
             q->d[i] += a * q->dd[i];
@@ -538,11 +397,6 @@ static inline void box_qp(const box_qp_ws *q, const real *lo, const real *hi, in
             q->zu[i] += a * q->dzu[i];
             q->sl[i] += a * q->dd[i];
             q->su[i] -= a * q->dd[i];
-        }
-        for (j = 0; j < nr; ++j) {
-            q->sg[j] += a * q->dsg[j];
-            q->zg[j] += a * q->dzg[j];
-            q->rp[j] = (R(1.0) - a) * q->rp[j];
         }
     }
 }

@@ -119,12 +119,13 @@ class DmpcFamily(SolverFamily):
              "doc": "prediction step (s)"}]
         first_lo, first_hi = dec.first_bounds
         centralized = options.controller in ("nmpc", "lmpc")
+        nqprow = (options.controller == "lmpc") \
+            + (sum(math.isfinite(v) for v in first_lo + first_hi) if centralized else 0)
         return {
             "first_rows": dec.first_rows is not None and not centralized,
             "first_input_rows": dec.first_rows is not None and centralized,
             # the centralized QP's rows at most: LMPC's contraction row, the finite sides
-            "nqprow": (options.controller == "lmpc")
-            + (sum(math.isfinite(v) for v in first_lo + first_hi) if centralized else 0),
+            "nqprow": nqprow, "qp_rows": nqprow > 0,
             "nfirst": len(first_lo),
             "first_lo": first_lo, "first_hi": first_hi,
             "nforce": dec.nforce, "nsub": len(subs), "subsystems": subs,
