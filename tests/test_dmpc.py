@@ -45,39 +45,6 @@ def test_box_qp_solves_to_the_kkt_point():
         np.testing.assert_allclose(d, ref, atol=1e-6 * np.max(hi - lo))
 
 
-@pytest.mark.fast
-def test_box_qp_with_rows_solves_to_the_kkt_point():
-    """Random strictly convex QPs with a box and three general rows (both sides of one row,
-    and another), from starts that violate them; against IPOPT."""
-    rng = np.random.default_rng(5)
-    active = 0
-    for trial in range(30):
-        n = 8
-        M = rng.normal(size=(n, n))
-        H = M @ M.T + 1e-2 * np.eye(n)
-        g = rng.normal(size=n) * 3.0
-        lo, hi = -rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n)
-        a1, a2 = np.zeros(n), np.zeros(n)
-        a1[:4], a2[:4] = rng.normal(size=4), rng.normal(size=4)
-        least = float(np.minimum(a1 * lo, a1 * hi).sum())
-        span = float(np.abs(a1) @ (hi - lo))
-        b_lo, b_hi = least + np.sort(rng.uniform(0.1, 0.9, 2)) * span
-        b2 = float(np.minimum(a2 * lo, a2 * hi).sum()) + 0.5 * float(np.abs(a2) @ (hi - lo))
-        A, b = np.array([a1, -a1, a2]), np.array([b_hi, -b_lo, b2])
-        x = ca.SX.sym("x", n)
-        qp = ca.nlpsol("qp", "ipopt", {"x": x, "f": 0.5 * ca.bilin(ca.DM(H), x, x)
-                                       + ca.dot(ca.DM(g), x), "g": ca.mtimes(ca.DM(A), x)},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
-                        "ipopt.constr_viol_tol": 1e-12})
-        ref = np.array(qp(x0=0, lbx=lo, ubx=hi, lbg=-np.inf, ubg=b)["x"]).ravel()
-        active += np.any(np.abs(A @ ref - b) < 1e-6)
-        d = box_qp(H, g, lo, hi, SqpSettings(qp_iterations=30), (A, b))
-        assert np.all(A @ d <= b + 1e-9 * np.abs(A).sum(axis=1))
-        assert np.all(d >= lo - 1e-12) and np.all(d <= hi + 1e-12)
-        np.testing.assert_allclose(d, ref, atol=1e-6 * np.max(hi - lo))
-    assert active >= 10  # a row binds in a good share of the cases
-
-
 def test_tau_max_and_allocation(falcon_dmpc):
     dec = Decomposition(falcon_dmpc)
     np.testing.assert_allclose(dec.B @ dec.B_pinv, np.eye(3), atol=1e-12)

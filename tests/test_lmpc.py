@@ -26,6 +26,32 @@ def falcon_lmpc():
     return load_problem(LMPC)
 
 
+def _random_qp(rng, n: int = 8):
+    """A strictly convex QP in a box, and a random row on its first four entries."""
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + 1e-2 * np.eye(n)
+    g = rng.normal(size=n) * 3.0
+    lo, hi = -rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n)
+    a = np.zeros(n)
+    a[:4] = rng.normal(size=4)
+    return H, g, lo, hi, a
+
+
+def _ipopt_qp(H, g, lo, hi, A, b):
+    """IPOPT's solution of the QP with the rows A x <= b."""
+    x = ca.SX.sym("x", g.size)
+    qp = ca.nlpsol("qp", "ipopt", {"x": x, "f": 0.5 * ca.bilin(ca.DM(H), x, x)
+                                   + ca.dot(ca.DM(g), x), "g": ca.mtimes(ca.DM(A), x)},
+                   {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
+                    "ipopt.constr_viol_tol": 1e-12})
+    return np.array(qp(x0=0, lbx=lo, ubx=hi, lbg=-np.inf, ubg=b)["x"]).ravel()
+
+
+def _least(a, lo, hi) -> float:
+    """The smallest a'x over the box."""
+    return float(np.minimum(a * lo, a * hi).sum())
+
+
 @pytest.mark.fast
 def test_box_qp_with_a_row_solves_to_the_kkt_point():
     """Random strictly convex QPs with a box and one general row, the row active or not and
@@ -34,21 +60,9 @@ def test_box_qp_with_a_row_solves_to_the_kkt_point():
     rng = np.random.default_rng(11)
     active = 0
     for trial in range(30):
-        n = 8
-        M = rng.normal(size=(n, n))
-        H = M @ M.T + 1e-2 * np.eye(n)
-        g = rng.normal(size=n) * 3.0
-        lo, hi = -rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n)
-        a = np.zeros(n)
-        a[:4] = rng.normal(size=4)
-        least = float(np.minimum(a * lo, a * hi).sum())
-        b = least + rng.uniform(0.05, 0.6) * float(np.abs(a) @ (hi - lo))
-        x = ca.SX.sym("x", n)
-        qp = ca.nlpsol("qp", "ipopt", {"x": x, "f": 0.5 * ca.bilin(ca.DM(H), x, x)
-                                       + ca.dot(ca.DM(g), x), "g": ca.dot(ca.DM(a), x)},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
-                        "ipopt.constr_viol_tol": 1e-12})
-        ref = np.array(qp(x0=0, lbx=lo, ubx=hi, lbg=-np.inf, ubg=b)["x"]).ravel()
+        H, g, lo, hi, a = _random_qp(rng)
+        b = _least(a, lo, hi) + rng.uniform(0.05, 0.6) * float(np.abs(a) @ (hi - lo))
+        ref = _ipopt_qp(H, g, lo, hi, a[None, :], [b])
         active += abs(a @ ref - b) < 1e-6
         for iterations in (20, 40):
             d = box_qp(H, g, lo, hi, SqpSettings(qp_iterations=iterations), (a, b))
@@ -56,6 +70,29 @@ def test_box_qp_with_a_row_solves_to_the_kkt_point():
             assert np.all(d >= lo - 1e-12) and np.all(d <= hi + 1e-12)
             np.testing.assert_allclose(d, ref, atol=1e-6 * np.max(hi - lo))
     assert active >= 10  # the row binds in a good share of the cases
+
+
+@pytest.mark.fast
+def test_box_qp_with_rows_solves_to_the_kkt_point():
+    """The same with three general rows (both sides of one row, and another; the centralized
+    QP's first-stage rows beside LMPC's), from starts that violate them; against IPOPT."""
+    rng = np.random.default_rng(5)
+    active = 0
+    for trial in range(30):
+        H, g, lo, hi, a1 = _random_qp(rng)
+        a2 = np.zeros(g.size)
+        a2[:4] = rng.normal(size=4)
+        span = float(np.abs(a1) @ (hi - lo))
+        b_lo, b_hi = _least(a1, lo, hi) + np.sort(rng.uniform(0.1, 0.9, 2)) * span
+        b2 = _least(a2, lo, hi) + 0.5 * float(np.abs(a2) @ (hi - lo))
+        A, b = np.array([a1, -a1, a2]), np.array([b_hi, -b_lo, b2])
+        ref = _ipopt_qp(H, g, lo, hi, A, b)
+        active += np.any(np.abs(A @ ref - b) < 1e-6)
+        d = box_qp(H, g, lo, hi, SqpSettings(qp_iterations=30), (A, b))
+        assert np.all(A @ d <= b + 1e-9 * np.abs(A).sum(axis=1))
+        assert np.all(d >= lo - 1e-12) and np.all(d <= hi + 1e-12)
+        np.testing.assert_allclose(d, ref, atol=1e-6 * np.max(hi - lo))
+    assert active >= 10  # a row binds in a good share of the cases
 
 
 def test_lmpc_c_matches_python_holds_the_contraction_and_meets_table_4_1(falcon_lmpc,
