@@ -22,7 +22,7 @@ from codegen.derive.constraints import (RELAX, relaxed_log, stage_curvature, sta
                                         stage_term, term)
 from codegen.errors import ProblemError
 from codegen.solvers import get as solver_family
-from codegen.status import DIVERGED, RECOVERED, SOFT_ACTIVE
+from codegen.status import CONSTRAINT_RELAXED, DIVERGED, RECOVERED, SOFT_ACTIVE
 
 from conftest import compilers
 from test_problem_matrix import _compile
@@ -327,6 +327,28 @@ def test_distributed_solvers_take_first_stage_constraints(build_root, controller
     assert 199.0 < np.max(pair) <= 200.0 + 1e-3 * tau_max  # it binds, and holds
     if controller != "dmpc":
         assert r["mse"]["X"] < 0.02 and r["mse"]["Y"] < 0.01
+
+
+@pytest.mark.parametrize("controller", ["nmpc", "lmpc"])
+def test_centralized_rows_no_input_meets_are_relaxed_and_reported(build_root, controller):
+    """A first-stage row that no input inside the bounds meets once the vehicle has moved,
+    u1 + u2 >= 4000 (X - 0.5) N (met at the start, X = 0.5; the pair's most is 1000 N, so
+    from X = 0.75 m on it cannot be): moved to leave 1e-3 of its range over the box
+    (reference.py first_sides), CONSTRAINT_RELAXED on those updates, C against Python."""
+    from falcon_dmpc import make_problem
+    pr = make_problem("falcon_dmpc_push")
+    pr.constrain(pr.u_sym[0] + pr.u_sym[1] - 4000.0 * (pr.x_sym[0] - 0.5), lower=0.0,
+                 name="push", stage="first")
+    r = verify(pr, "dmpc-sine", None, 4.0, root=build_root, solver="dmpc",
+               options={"controller": controller})
+    assert r["passed"], r["failures"]
+    assert r["closed_loop_checked"]
+    c = r["_runs"]["C"]
+    relaxed = (c.status.astype(int) & CONSTRAINT_RELAXED) != 0
+    out_of_reach = 4000.0 * (c.x[:, 0] - 0.5) > 1000.0
+    assert np.any(out_of_reach) and np.all(relaxed[out_of_reach])
+    pair = c.u[:, 0] + c.u[:, 1]
+    assert np.all(pair[out_of_reach] > 1000.0 - 3.0)  # the most the box allows, to the room
 
 
 @pytest.mark.parametrize("controller", ["nmpc", "lmpc"])

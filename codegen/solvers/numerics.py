@@ -150,13 +150,19 @@ def box_qp(H, g, lo, hi, s, rows=None) -> np.ndarray:
     return d
 
 
+LDL_PIVOT_FLOOR = 1e-12
+
+
 def _ldl(M):
     """M = L diag(d) L' (M symmetric positive definite, small): unit lower L and d, in the
-    C's order (an r x r Schur complement: for r = 1, d = M)."""
+    C's order (an r x r Schur complement: for r = 1, d = M). Each pivot floored at
+    LDL_PIVOT_FLOOR of its own diagonal entry (rows of any scale): rows nearly parallel at a
+    vertex leave M singular to rounding, and a pivot at zero would turn the step into NaN."""
     r = M.shape[0]
     L, d = np.eye(r), np.zeros(r)
     for j in range(r):
-        d[j] = M[j, j] - float((L[j, :j] ** 2) @ d[:j])
+        pivot = M[j, j] - float((L[j, :j] ** 2) @ d[:j])
+        d[j] = pivot if pivot > LDL_PIVOT_FLOOR * M[j, j] else LDL_PIVOT_FLOOR * M[j, j]
         for i in range(j + 1, r):
             L[i, j] = (M[i, j] - float((L[i, :j] * L[j, :j]) @ d[:j])) / d[j]
     return L, d

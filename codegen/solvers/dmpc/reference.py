@@ -37,6 +37,7 @@ from ...errors import UsageError
 from ...problem import Problem
 from ...status import (BAD_ARGUMENT, BAD_TIME, CONSTRAINT_RELAXED, CONTRACTION_RELAXED, DIVERGED,
                        LAW_SATURATED, NONFINITE_INPUT, NOT_INITIALIZED, OK)
+from ..numerics import box_qp
 from .horizon_sqp import HorizonSolver
 from .options import DmpcOptions
 
@@ -173,24 +174,12 @@ class DistributedController:
     def _first_stage(self, x, P, Pdot):
         """The rows A u_0 <= b of the centralized problem's first stage and the status:
         LMPC's contraction row, then the finite sides of every first-stage constraint row
-        (None, OK for nmpc without first-stage constraints)."""
+        (None, OK for nmpc without first-stage constraints). The first-stage rows win where
+        they and the contraction row leave no common input (as in mDMPC): its bound is raised
+        to leave room above the least a'u_0 of the box and those rows (contraction_room)."""
         margin = self.opts.margin * (self.u_hi - self.u_lo)  # the solve's inset box
         lo, hi = self.u_lo + margin, self.u_hi - margin
         A, b, status = [], [], OK
-        if self.kind == "lmpc":
-            h, c = (np.array(v).ravel() for v in self._aux(x, P[0], Pdot[0], self.params))
-            self.contraction_data = (h, c)
-            a, bound = self.B.T @ c, float(c @ h)
-            span = float(np.abs(a) @ (hi - lo))
-            # dV/dx f independent of u (on the reference): nothing to bound
-            if span > 0.0:
-                least = float(np.minimum(a * lo, a * hi).sum())  # smallest a'u_0 in the box
-                needed = least + THIN * span
-                if bound < needed:
-                    bound, status = needed, CONTRACTION_RELAXED
-                    self.relaxed += 1
-                A.append(a)
-                b.append(bound)
         if self._first_input_rows is not None:
             g0, G = (np.array(v) for v in self._first_input_rows(x, P[0], self.params))
             for r in range(g0.size):
@@ -199,6 +188,21 @@ class DistributedController:
                 A += [a for a, _ in rows]
                 b += [bound for _, bound in rows]
                 status |= CONSTRAINT_RELAXED if relaxed else OK
+        if self.kind == "lmpc":
+            h, c = (np.array(v).ravel() for v in self._aux(x, P[0], Pdot[0], self.params))
+            self.contraction_data = (h, c)
+            a, bound = self.B.T @ c, float(c @ h)
+            span = float(np.abs(a) @ (hi - lo))
+            # dV/dx f independent of u (on the reference): nothing to bound
+            if span > 0.0:
+                needed = contraction_room(a, lo, hi, (np.array(A), np.array(b)) if A else None,
+                                          self.opts.sqp) + THIN * span
+                if bound < needed:
+                    bound = needed
+                    status |= CONTRACTION_RELAXED
+                    self.relaxed += 1
+                A.insert(0, a)  # first: the feasible start moves onto it first
+                b.insert(0, bound)
         return ((np.array(A), np.array(b)) if A else None), status
 
     def _bsc(self, x, P, Pdot):
@@ -398,6 +402,24 @@ def first_sides(a, g0: float, lower: float, upper: float, lo, hi) -> tuple[list,
     if math.isfinite(lower):
         rows.append((-np.array(a, dtype=float), -dn))
     return rows, relaxed
+
+
+def contraction_room(a, lo, hi, rows, settings) -> float:
+    """The least a'u over the box lo < u < hi: in closed form, or, with the first-stage
+    rows (A u <= b), over the box and the rows by the box QP itself as a linear program
+    (a curvature of LP_CURVATURE |a|_inf / the widest side: measured on the Falcon's
+    closed loops, a'u* exceeds IPOPT's LP optimum by at most 1e-5 of the THIN room kept
+    above it, and C and Python agree to 1e-10; at 1e-6 they parted by 4e-8 at degenerate
+    vertices), the C's operations."""
+    if rows is None:
+        return float(np.minimum(a * lo, a * hi).sum())
+    width = float(np.max(hi - lo))
+    H = (LP_CURVATURE * float(np.max(np.abs(a))) / width) * np.eye(a.size)
+    return float(a @ box_qp(H, np.asarray(a, dtype=float), lo, hi, settings, rows))
+
+
+# The curvature of the linear program of contraction_room, relative to |a|_inf / width.
+LP_CURVATURE = 1e-3
 
 
 # A sample's contraction constraint counts as held up to this fraction of |c|' tau_max (the
