@@ -198,66 +198,6 @@ def _constraints(pr: Problem) -> None:
         if c.soft is None and c.is_equality and not c.is_hard_equality:
             raise ProblemError(f"{where}: hard, with equality and inequality entries; declare "
                                "the equality entries as a constraint of their own")
-    _hard_equalities(pr)
-
-
-def _hard_equalities(pr: Problem) -> None:
-    """Hard equalities are solved stage by stage by the Riccati sweep: each stage's rows must
-    be solvable for its inputs (no more rows than inputs, full structural rank in the
-    inputs), so an equality on states alone must reach the inputs within the horizon (its
-    rows kept k stages before each state it holds on, k its relative degree through the
-    model's step: one for all its entries)."""
-    from ..derive import constraints
-    from ..derive.ocp import OcpFunctions  # derive builds on problem: imported when called
-
-    hard = [c for c in pr.general_constraints if c.is_hard_equality]
-    if not hard:
-        return
-    for c in hard:
-        where = f"constraint {c.name!r}"
-        uses_inputs = [ca.depends_on(c.expr[k], pr.u_sym) for k in range(c.size)]
-        if any(uses_inputs) and not all(uses_inputs):
-            raise ProblemError(
-                f"{where}: hard, with entries on states alone and entries on inputs (kept at "
-                "different stages); declare the state entries as a constraint of their own")
-        if any(uses_inputs):
-            continue
-        degrees = constraints.entry_degrees(pr, c)
-        for k, degree in enumerate(degrees):
-            if degree is None:
-                raise ProblemError(
-                    f"{where}" + (f" entry {k}" if c.size > 1 else "") + ": hard, on states "
-                    f"that no input of the horizon moves (relative degree above N = {pr.N} "
-                    "through the model); lengthen the horizon, constrain its rate instead, or "
-                    "declare it soft with a weight")
-        if len(set(degrees)) > 1:
-            raise ProblemError(
-                f"{where}: hard, with entries of relative degrees {sorted(set(degrees))} (kept "
-                "at different stages); declare them as constraints of their own")
-    # the rows of each Riccati stage function: the stages that share one, and each that has
-    # its own (stage 0, the ends of the horizon)
-    ocp = OcpFunctions(pr)
-    N = pr.N
-    for i in [None] + list(ocp.riccati_stages):
-        mixed, state = ocp.stage_equalities(i)
-        rows = [c.expr for c in mixed]
-        rows += [constraints.state_stage_rows(pr, c, k) for c, k in state]
-        if not rows:
-            continue
-        label = "every stage" if i is None else \
-            ("the only stage" if N == 1 else "the first stage") if i == 0 else \
-            "the last stage" if i == N - 1 else f"stage N - {N - i}"
-        E = ca.vertcat(*rows)
-        names = ", ".join(repr(c.name) for c in mixed + [c for c, _ in state])
-        if E.numel() > pr.nu:
-            raise ProblemError(
-                f"hard equality constraints {names}: {E.numel()} rows on {label}, more than "
-                f"the {pr.nu} inputs that must satisfy them; declare some soft with a weight")
-        if ca.sprank(ca.jacobian(E, pr.u_sym).sparsity()) < E.numel():
-            raise ProblemError(
-                f"hard equality constraints {names}: their rows on {label} are not "
-                "independent in the inputs (structural rank below their number); remove the "
-                "redundant one or declare it soft with a weight")
 
 
 def validate_scenario(pr: Problem, sc: Scenario) -> None:

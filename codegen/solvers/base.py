@@ -18,6 +18,7 @@ from dataclasses import MISSING, asdict, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..derive.constraints import check_hard_equalities
 from ..errors import ProblemError, UsageError
 from ..paths import template_root
 
@@ -182,6 +183,8 @@ class SolverFamily:
                 raise ProblemError(f"constraint {c.name!r}: {article} {kind} "
                                    f"constraint, which the {self.name} solver does not take"
                                    + hint)
+        if any(c.is_hard_equality for c in problem.general_constraints):
+            check_hard_equalities(problem)  # the families left take them (rows per stage)
         if problem.reference_mode == "runtime" and not self.runtime_reference:
             raise UsageError(f"the {self.name} solver supports compiled references only")
         if problem.held_values and not self.sample_values:
