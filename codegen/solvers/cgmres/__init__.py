@@ -19,11 +19,8 @@ __all__ = ["FAMILY", "CGMRESOptions", "CGMRESController", "bound_kind", "BOTH"]
 def _own_stage_note(suffix: str) -> str:
     """Why a stage has a Riccati function of its own (the comment of its call in the C)."""
     if suffix == "first":
-        return "the first-stage constraints add to the cost or rows of stage 0"
-    if suffix == "last":
-        return "the terminal equalities' rows, kept at x_N"
-    k = suffix.removeprefix("last_")
-    return f"the rows of the terminal equalities of relative degree {k}, at x_N"
+        return "stage 0: the first-stage constraints' terms and rows (and any kept there)"
+    return "its own hard equality rows near the end (ocp.stage_equalities)"
 
 
 class CgmresFamily(SolverFamily):
