@@ -502,15 +502,15 @@ class OcpFunctions:
     def riccati_stages(self) -> dict[int, str]:
         """The stages whose Riccati stage function is their own, with its name suffix ("first"
         for stage 0, "last" for N-1, "last_j" for N-j): stage 0 where first-stage
-        constraints add to its cost or rows, stage N - k where terminal equalities of
-        relative degree k add rows, stages N-k+1..N-1 where a path equality of degree k no
-        longer has a state to reach. The other stages share riccati_backward."""
-        pr, N = self.problem, self.N
-        own = {0} if constraints.of_stage(pr, "first") else set()
-        for c in constraints.hard_equalities(pr):
-            if constraints.on_states_only(pr, c) and c.stage != "first":
-                k = constraints.state_degree(pr, c)
-                own |= {N - k} if c.stage == "terminal" else set(range(N - k + 1, N))
+        constraints add to its cost, and every stage whose rows (stage_equalities) are not
+        those of the stages that share riccati_backward."""
+        def rows(i):
+            mixed, ahead = self.stage_equalities(i)
+            return [id(c) for c in mixed], [(id(c), k) for c, k in ahead]
+
+        N, shared = self.N, rows(None)
+        own = {i for i in range(N) if rows(i) != shared}
+        own |= {0} if constraints.of_stage(self.problem, "first") else set()
         return {i: "first" if i == 0 else "last" if i == N - 1 else f"last_{N - i}"
                 for i in sorted(own)}
 
