@@ -195,18 +195,10 @@ class OcpFunctions:
         return dtau * constraints.equality_l1(self.problem, xs, us, ps, th)
 
     @cached_property
-    def equality_l1(self) -> ca.Function | None:
-        """(U, x0, P, dtau, params, weights) -> E, the hard equalities' L1 merit divided by
-        dtau: along a Newton step (which zeroes their linearization) the merit's slope is
-        dtau (G . step - E). None without hard equalities."""
-        if not constraints.hard_equalities(self.problem):
-            return None
-        U, x0, P, dtau, th, w = self._horizon_symbols
-        us, ps = self.blocks(U, P)
-        xs = self.forward_states(U, x0, P, dtau, th)
-        return ca.Function(f"{self.problem.name}_equality_l1", [U, x0, P, dtau, th, w],
-                           [ca.densify(constraints.equality_l1(self.problem, xs, us, ps, th))],
-                           ["U", "x0", "P", "dtau", "params", "weights"], ["E"], {"cse": True})
+    def hard_equalities(self) -> bool:
+        """Whether the problem declares hard equalities (then residual_lin also returns their
+        L1 merit E, which the line search's slope takes)."""
+        return bool(constraints.hard_equalities(self.problem))
 
     # ---- the same passes stage by stage (the stagewise layout: called in a C loop) ----------
     @cached_property
@@ -412,17 +404,20 @@ class OcpFunctions:
 
     @cached_property
     def residual_lin(self) -> ca.Function:
-        """(U, x0, P, dtau, params, weights) -> (F0, J, X, L, A_nz, B_nz): the residual, the
-        cost, the predicted states x_0..x_N, the costates lambda_1..lambda_N and the nonzeros
-        of every stage's A and B, in one whole-horizon function (what the Newton step of the
-        gauss_newton update linearizes about)."""
+        """(U, x0, P, dtau, params, weights) -> (F0, J, X, L, A_nz, B_nz[, E]): the residual,
+        the cost, the predicted states x_0..x_N, the costates lambda_1..lambda_N and the
+        nonzeros of every stage's A and B, in one whole-horizon function (what the Newton step
+        of the gauss_newton update linearizes about); with hard equalities also E, their L1
+        merit over dtau (J holds dtau E): along a Newton step, which zeroes their
+        linearization, the merit's slope is dtau (G . step - E)."""
         pr = self.problem
         U, x0, P, dtau, th, w = self._horizon_symbols
         _, _, gx, _, g = self._stage_functions
         us, ps = self.blocks(U, P)
         xs = self.forward_states(U, x0, P, dtau, th)
         d, _, A, B = self._linear_stage
-        J = g(xs[self.N], ps[self.N], th, w) + self._merit(xs, us, ps, dtau, th)
+        E = constraints.equality_l1(pr, xs, us, ps, th) if self.hard_equalities else None
+        J = g(xs[self.N], ps[self.N], th, w) + (dtau * E if E is not None and self.merit else 0)
         for i in range(self.N):
             J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)
         jac = ca.Function("stage_jacobians", [pr.x_sym, pr.u_sym, pr.ref_sym, d, pr.param_sym],
@@ -437,12 +432,13 @@ class OcpFunctions:
         F = [None] * self.N
         for i in reversed(range(self.N)):
             lams[i], F[i] = self.stage(i)[0](xs[i], us[i], lams[i + 1], ps[i], dtau, th, w)
+        merit = [ca.densify(E)] if E is not None else []
         return ca.Function(f"{pr.name}_residual_lin", [U, x0, P, dtau, th, w],
                            [ca.densify(ca.vertcat(*F)), ca.densify(J),
                             ca.densify(ca.vertcat(*xs)), ca.densify(ca.vertcat(*lams[1:])),
-                            ca.densify(ca.vertcat(*Anz)), ca.densify(ca.vertcat(*Bnz))],
+                            ca.densify(ca.vertcat(*Anz)), ca.densify(ca.vertcat(*Bnz))] + merit,
                            ["U", "x0", "P", "dtau", "params", "weights"],
-                           ["F", "J", "X", "L", "A", "B"], {"cse": True})
+                           ["F", "J", "X", "L", "A", "B"] + ["E"][:len(merit)], {"cse": True})
 
     def terminal_hessian(self, hessian: str = "gauss_newton") -> ca.Function:
         """(x_N, p_N, params, weights, dtau) -> g_xx / dtau (convexified for the exact

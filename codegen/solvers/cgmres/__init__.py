@@ -132,8 +132,6 @@ class CgmresFamily(SolverFamily):
             calls = out
         if problem.general_constraints:
             calls[f"{p}_violation"] = 1
-        if hard_equalities(problem) and options.step == "gauss_newton":
-            calls[f"{p}_equality_l1"] = gn if options.line_search else 0
         return calls
 
     def solution_size(self, problem, options) -> int:
@@ -167,8 +165,6 @@ class CgmresFamily(SolverFamily):
             functions += list(ocp.riccati_backward_own(options.hessian, reuse).values())
         if ocp.violation is not None:
             functions.append(ocp.violation)
-        if ocp.equality_l1 is not None:
-            functions.append(ocp.equality_l1)
         if self._pulls(options, ocp):
             functions.append(ocp.constraint_pull)
         if ocp.hold is not None:
@@ -201,7 +197,7 @@ class CgmresFamily(SolverFamily):
             "constraint_pull": self._pulls(options, ocp),
             "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
-            "equalities": ocp.equality_l1 is not None,
+            "equalities": ocp.hard_equalities,
             "state_equalities": ocp.state_equality_rows,
             "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,
                             _own_stage_note(suffix))

@@ -79,7 +79,6 @@ class CGMRESController:
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
                 if reuse else None
-        self._equality_l1 = evaluator(self.ocp.equality_l1)
         self._fallback = evaluator(self.ocp.fallback)
         self._sample_prediction = evaluator(self.ocp.sample_prediction) \
             if options.split_update else None
@@ -279,15 +278,17 @@ class CGMRESController:
             for _ in range(o.init_newton_iters):
                 Sigma = self.barrier_curvature(U, gamma)
                 if o.step == "gauss_newton":  # the update's Newton step, on the barrier cost
-                    _, _, X, L, Anz, Bnz = (np.array(v).ravel() for v in self._residual_lin(
-                        U, x0, P, dtau, self.params, self.weights))
+                    _, _, X, L, Anz, Bnz, *merit = (np.array(v).ravel() for v in
+                                                    self._residual_lin(U, x0, P, dtau,
+                                                                       self.params, self.weights))
                     step = self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, -G)
                 else:
+                    merit = []  # no hard equalities off the gauss_newton step (validated)
                     apply = self._smooth_operator(U, x0, P, dtau, F0, Sigma)
                     step = np.zeros(self.n)
                     for _ in range(o.init_gmres_restarts):
                         step, _ = self._gmres(apply, -G, step, kdim)
-                slope = dot(G, step) - self.equality_merit(U, x0, P, dtau)
+                slope = dot(G, step) - (float(merit[0][0]) if merit else 0.0)
                 if not slope < 0.0:  # not a descent direction: scaled gradient step
                     Dg = self._diagonal(U, x0, P, dtau, F0) + Sigma
                     floor = 1e-8 * float(np.max(np.abs(Dg)))
@@ -386,14 +387,6 @@ class CGMRESController:
                 s = s + (math.log(prod) if prod > 0.0 else -math.inf if prod == 0.0 else math.nan)
                 prod = 1.0
         return J - dtau * gamma * (s if inside else -math.inf)
-
-    def equality_merit(self, U, x, P, dtau) -> float:
-        """E: the hard equalities' L1 merit at U over dtau (ocp.equality_l1), 0 without; a
-        Newton step zeroes their linearization, so it lowers the merit's slope by E."""
-        if self._equality_l1 is None:
-            return 0.0
-        return float(np.array(self._equality_l1(U, x, P, dtau, self.params,
-                                                self.weights)).ravel()[0])
 
     def barrier_curvature(self, U, gamma) -> np.ndarray:
         a, b = self.hi - U, U - self.lo
@@ -557,17 +550,18 @@ class CGMRESController:
             dx = np.array(dx).ravel()
         return dU
 
-    def step_length(self, U, dU, F0, J, x, P, dtau) -> float:
+    def step_length(self, U, dU, F0, J, x, P, dtau, E=0.0) -> float:
         """The first of 1, 1/2, ..., 1/2^(L-1) whose safeguarded step satisfies Armijo's test
-        on the barrier cost J_b (slope dtau G . dU, G = F0 + the barrier gradient), else
-        1/2^L (L = line_search; the C evaluates every trial: constant time)."""
+        on the barrier cost J_b (slope dtau (G . dU - E), G = F0 + the barrier gradient, E
+        the hard equalities' merit over dtau from residual_lin), else 1/2^L (L = line_search;
+        the C evaluates every trial: constant time)."""
         L = self.opts.line_search
         alpha = 1.0
         if L == 0:
             return alpha
         J0 = self.barrier_cost(U, x, P, dtau, self.gamma, J)
         G = F0 + self.barrier_gradient(U, self.gamma)
-        slope = dtau * (dot(G, dU) - self.equality_merit(U, x, P, dtau))
+        slope = dtau * (dot(G, dU) - E)
         slope = slope if slope < 0.0 else 0.0
         for _ in range(L):
             trial, _ = self._safeguard(U, U + alpha * dU)
@@ -589,9 +583,12 @@ class CGMRESController:
             if chord:  # the first step's linearization stays
                 F0, J = (np.array(o).ravel() for o in self._residual_cost(
                     self.U, x, P, dtau, self.params, self.weights))
+                E = 0.0  # no hard equalities with chord steps (options.validated)
             else:
-                F0, J, X, L, Anz, Bnz = (np.array(o).ravel() for o in self._residual_lin(
-                    self.U, x, P, dtau, self.params, self.weights))
+                F0, J, X, L, Anz, Bnz, *merit = (np.array(o).ravel() for o in
+                                                 self._residual_lin(self.U, x, P, dtau,
+                                                                    self.params, self.weights))
+                E = float(merit[0][0]) if merit else 0.0
             U, mu = self.U, self.mu
             self.residual_norm = self.residual_of(U, mu, F0)  # the last linearization point
             if self.pd:
@@ -606,7 +603,7 @@ class CGMRESController:
                 self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, r)
             if not np.all(np.isfinite(dU)):
                 return status | DIVERGED
-            alpha = self.step_length(U, dU, F0, float(J[0]), x, P, dtau)
+            alpha = self.step_length(U, dU, F0, float(J[0]), x, P, dtau, E)
             new, clipped = self._safeguard(U, U + alpha * dU)
             if not np.all(np.isfinite(new)):
                 return status | DIVERGED
