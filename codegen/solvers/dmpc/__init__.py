@@ -125,7 +125,7 @@ class DmpcFamily(SolverFamily):
             "first_rows": dec.first_rows is not None and not centralized,
             "first_input_rows": dec.first_rows is not None and centralized,
             # the centralized QP's rows at most: LMPC's contraction row, the finite sides
-            "nqprow": nqprow, "qp_rows": nqprow > 0,
+            "nqprow": nqprow,
             "nfirst": len(first_lo),
             "first_lo": first_lo, "first_hi": first_hi,
             "nforce": dec.nforce, "nsub": len(subs), "subsystems": subs,
