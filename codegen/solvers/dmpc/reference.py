@@ -387,7 +387,7 @@ def first_sides(a, g0: float, lower: float, upper: float, lo, hi) -> tuple[list,
     span = float(np.abs(a) @ (hi - lo))
     if not span > 0.0:  # no input moves it (at this state): held or not, nothing to do
         return [], not lower <= g0 <= upper
-    least = float(np.minimum(a * lo, a * hi).sum())
+    least = box_least(a, lo, hi)
     most = least + span
     room = THIN * span
     up, dn, relaxed = upper - g0, lower - g0, False
@@ -404,6 +404,11 @@ def first_sides(a, g0: float, lower: float, upper: float, lo, hi) -> tuple[list,
     return rows, relaxed
 
 
+def box_least(a, lo, hi) -> float:
+    """The least a'u over the box lo < u < hi."""
+    return float(np.minimum(a * lo, a * hi).sum())
+
+
 def contraction_room(a, lo, hi, rows, settings) -> float:
     """The least a'u over the box lo < u < hi: in closed form, or, with the first-stage
     rows (A u <= b), over the box and the rows by the box QP itself as a linear program
@@ -412,7 +417,7 @@ def contraction_room(a, lo, hi, rows, settings) -> float:
     above it, and C and Python agree to 1e-10; at 1e-6 they parted by 4e-8 at degenerate
     vertices), the C's operations."""
     if rows is None:
-        return float(np.minimum(a * lo, a * hi).sum())
+        return box_least(a, lo, hi)
     width = float(np.max(hi - lo))
     H = (LP_CURVATURE * float(np.max(np.abs(a))) / width) * np.eye(a.size)
     return float(a @ box_qp(H, np.asarray(a, dtype=float), lo, hi, settings, rows))
