@@ -195,7 +195,7 @@ class OcpFunctions:
         return dtau * constraints.equality_l1(self.problem, xs, us, ps, th)
 
     @cached_property
-    def hard_equalities(self) -> bool:
+    def has_hard_equalities(self) -> bool:
         """Whether the problem declares hard equalities (then residual_lin also returns their
         L1 merit E, which the line search's slope takes)."""
         return bool(constraints.hard_equalities(self.problem))
@@ -416,7 +416,7 @@ class OcpFunctions:
         us, ps = self.blocks(U, P)
         xs = self.forward_states(U, x0, P, dtau, th)
         d, _, A, B = self._linear_stage
-        E = constraints.equality_l1(pr, xs, us, ps, th) if self.hard_equalities else None
+        E = constraints.equality_l1(pr, xs, us, ps, th) if self.has_hard_equalities else None
         J = g(xs[self.N], ps[self.N], th, w) + (dtau * E if E is not None and self.merit else 0)
         for i in range(self.N):
             J += dtau * self.stage(i)[1](xs[i], us[i], ps[i], th, w)

@@ -197,7 +197,7 @@ class CgmresFamily(SolverFamily):
             "constraint_pull": self._pulls(options, ocp),
             "stagewise": options.stagewise,
             "constraints": ocp.violation is not None,
-            "equalities": ocp.hard_equalities,
+            "equalities": ocp.has_hard_equalities,
             "state_equalities": ocp.state_equality_rows,
             "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,
                             _own_stage_note(suffix))
