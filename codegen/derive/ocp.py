@@ -525,7 +525,7 @@ class OcpFunctions:
         return cache[hessian, factors]
 
     def _make_riccati_functions(self, hessian: str, factors: bool):
-        if hessian not in ("gauss_newton", "exact"):
+        if hessian not in HESSIANS:
             raise ValueError(f"hessian {hessian!r}")
         pr = self.problem
         nx, nu = pr.nx, pr.nu
@@ -547,12 +547,23 @@ class OcpFunctions:
             the constraint terms on `stages` (constraints.stage_curvature: positive
             semidefinite, and along a curved constraint's boundary no stiffer than the cost
             makes it)."""
-            out = gershgorin_psd(ca.hessian(cost + model, v)[0]) if hessian == "exact" \
-                else ca.hessian(cost, v)[0]
-            if not any(constraints.of_stage(pr, st) for st in stages):
+            if hessian == "exact":
+                out = gershgorin_psd(ca.hessian(cost + model, v)[0])
+            else:
+                out = ca.hessian(cost, v)[0]
+            out = out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
+                             for st in stages if constraints.of_stage(pr, st)),
+                            ca.SX(v.numel(), v.numel()))
+            if hessian != "blend" or not isinstance(model, ca.SX):
                 return out
-            return out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
-                              for st in stages), ca.SX(v.numel(), v.numel()))
+            # the largest share of the model's curvature that keeps the stage's Hessian
+            # (with the barrier's on the inputs) positive semidefinite
+            curvature = ca.hessian(model, v)[0]
+            barrier = ca.diagcat(ca.SX(nx, nx), ca.diag(Sigma))
+            share = ca.SX(0)
+            for alpha in reversed(BLEND_SHARES):
+                share = ca.if_else(is_psd(out + barrier + alpha * curvature), alpha, share)
+            return out + share * curvature
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
 
@@ -702,6 +713,41 @@ def nonzeros(M: ca.SX) -> ca.SX:
     """The structural nonzeros of M, column by column."""
     nz = M.nonzeros()
     return ca.vertcat(*nz) if nz else ca.SX(0, 1)
+
+
+# the LQ model's curvature of the gauss_newton step: the stage cost's Hessian; the
+# Hamiltonian's, Gershgorin-shifted; the cost's plus the largest share of the model's of
+# BLEND_SHARES that keeps the stage positive semidefinite (invariant to the units of the
+# variables: a congruence keeps the inertia)
+HESSIANS = ("gauss_newton", "exact", "blend")
+BLEND_SHARES = (1.0, 0.5, 0.25, 0.125)
+
+
+def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
+    """1 where the small symmetric M is positive semidefinite, its LDL' pivots no lower than
+    -rtol times its largest diagonal magnitude (a pivot within that of zero ends its
+    column: a semidefinite M's column below a zero pivot is zero), else 0."""
+    n = M.size1()
+    scale = ca.fabs(M[0, 0])
+    for j in range(1, n):
+        scale = ca.fmax(scale, ca.fabs(M[j, j]))
+    tol = rtol * scale + 1e-300
+    L = [[ca.SX(0)] * n for _ in range(n)]
+    d = [ca.SX(0)] * n
+    ok = ca.SX(1)
+    for j in range(n):
+        dj = M[j, j]
+        for k in range(j):
+            dj = dj - L[j][k] * L[j][k] * d[k]
+        ok = ca.logic_and(ok, dj >= -tol)
+        live = dj > tol
+        d[j] = ca.if_else(live, dj, 0)
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * d[k]
+            L[i][j] = ca.if_else(live, s / ca.if_else(live, dj, 1), 0)
+    return ok
 
 
 def gershgorin_psd(M: ca.SX) -> ca.SX:

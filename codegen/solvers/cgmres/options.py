@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, replace
 
 from ...errors import ProblemError
+from ...derive.ocp import HESSIANS
 from ..base import setting, validate_settings
 
 
@@ -23,7 +24,7 @@ class CGMRESOptions:
     hessian: str = setting("gauss_newton", "gauss_newton: the LQ model's curvature, the stage "
                            "cost's Hessian (Gauss-Newton) or the Hamiltonian's, convexified by "
                            "the Gershgorin shift", kind="choice",
-                           choices=("gauss_newton", "exact"))
+                           choices=HESSIANS)
     reuse_factorization: bool = setting(False, "gauss_newton: the Newton steps after the "
                                         "first of an update reuse its Riccati factorization "
                                         "(chord steps: new residual and right-hand side, the "
