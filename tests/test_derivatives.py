@@ -127,7 +127,7 @@ def test_reference_is_continuous_and_consistent(falcon):
 
 
 
-@pytest.mark.parametrize("hessian", ["gauss_newton", "exact"])
+@pytest.mark.parametrize("hessian", ["gauss_newton", "exact", "blend"])
 def test_chord_backward_step_reproduces_the_factorizing_step(falcon, hessian):
     """riccati_backward_vector with riccati_backward's K and LDL' factor gives the same
     costate and feedforward as the factorizing step for any right-hand side (K'(B'p - r) =
@@ -152,6 +152,35 @@ def test_chord_backward_step_reproduces_the_factorizing_step(falcon, hessian):
     p4, k4 = (np.array(o).ravel() for o in ocp.riccati_backward_vector(A, B, 0.1, K, LD, pv, r2))
     np.testing.assert_allclose(p4, p3, rtol=1e-10, atol=1e-10 * np.abs(p3).max())
     np.testing.assert_allclose(k4, k3, rtol=1e-10, atol=1e-10 * np.abs(k3).max())
+
+
+def test_is_psd_decides_like_the_eigenvalues():
+    """The blend's test of a stage Hessian: 1 exactly where the smallest eigenvalue is not
+    negative (beyond roundoff), for definite, semidefinite (rank-deficient, a zero pivot
+    first) and indefinite matrices, and the same after a change of units (D M D)."""
+    from codegen.derive.ocp import is_psd
+    n = 6
+    S = ca.SX.sym("M", n, n)
+    test = ca.Function("psd", [S], [is_psd(S)])
+    rng = np.random.default_rng(7)
+    seen = {True: 0, False: 0}
+    for trial in range(300):
+        G = rng.normal(size=(n, rng.integers(1, n + 1)))
+        M = G @ G.T
+        if trial % 3 == 1:  # indefinite: one eigenvalue made negative
+            w, V = np.linalg.eigh(M)
+            w[0] = -rng.uniform(1e-3, 1.0) * w[-1]
+            M = V @ np.diag(w) @ V.T
+        if trial % 3 == 2:  # a zero variable first: its pivot is zero, its column too
+            M[0, :] = M[:, 0] = 0
+        M = (M + M.T) / 2
+        eig = np.linalg.eigvalsh(M)
+        definite = bool(eig[0] >= -1e-9 * np.abs(eig).max())
+        D = np.diag(10.0 ** rng.uniform(-3, 3, size=n))
+        for A in (M, D @ M @ D):
+            assert bool(float(test(A))) == definite, (trial, eig)
+        seen[definite] += 1
+    assert min(seen.values()) >= 50
 
 
 def _casadi_result(fn, args):

@@ -37,11 +37,14 @@ def test_zoo_vehicle_matches_python_and_tracks_like_the_oracle(vehicle, preset, 
                                                                    report["oracle_mse"])
 
 
-def test_gauss_newton_curvature_does_not_depend_on_the_units_of_an_input():
-    """The Gauss-Newton step is invariant to a change of units of an input (the feed of the
-    reactor in 1/h or in 0.01/h: the same closed loop), which is why it tracks the reactor
-    whatever its units; the default's Gershgorin shift of the exact Hessian is not (its
-    cross terms enter the diagonal in the units of the variables: docs/cgmres.md)."""
+@pytest.mark.parametrize("hessian", ["gauss_newton", "blend"])
+def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
+    """The Gauss-Newton curvature and the blend (its share of the model's curvature decided
+    by the inertia of the stage Hessian, which a change of units keeps) give a step invariant
+    to a change of units of an input (the feed of the reactor in 1/h or in 0.01/h: the same
+    closed loop), which is why they track the reactor whatever its units; the Gershgorin
+    shift of the exact Hessian does not (its cross terms enter the diagonal in the units of
+    the variables: docs/cgmres.md)."""
     from dataclasses import replace
 
     import cstr
@@ -51,7 +54,7 @@ def test_gauss_newton_curvature_does_not_depend_on_the_units_of_an_input():
     from codegen.derive import OcpFunctions
     from codegen.solvers import get
     from codegen.solvers.cgmres.options import PRESETS
-    options = replace(PRESETS["gauss-newton"], hessian="gauss_newton")
+    options = replace(PRESETS["gauss-newton"], hessian=hessian)
     feeds = []
     for unit in (1.0, 0.01):
         problem = cstr.make_problem(feed_unit=unit)

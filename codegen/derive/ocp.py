@@ -556,13 +556,15 @@ class OcpFunctions:
                             ca.SX(v.numel(), v.numel()))
             if hessian != "blend" or not isinstance(model, ca.SX):
                 return out
-            # the largest share of the model's curvature that keeps the stage's Hessian
-            # (with the barrier's on the inputs) positive semidefinite
+            # the largest share of the model's curvature that leaves the stage (with the
+            # barrier's curvature on the inputs) at least BLEND_KEEP of its convex curvature
+            # in every direction: C + a M >= keep C, C = out + barrier
             curvature = ca.hessian(model, v)[0]
-            barrier = ca.diagcat(ca.SX(nx, nx), ca.diag(Sigma))
+            convex = out + ca.diagcat(ca.SX(nx, nx), ca.diag(Sigma))
             share = ca.SX(0)
             for alpha in reversed(BLEND_SHARES):
-                share = ca.if_else(is_psd(out + barrier + alpha * curvature), alpha, share)
+                test = is_psd(convex + alpha / (1 - BLEND_KEEP) * curvature)
+                share = ca.if_else(test, alpha, share)
             return out + share * curvature
 
         model = ca.dot(lam, self.increment(x, u, p, dtau, th))
@@ -721,22 +723,21 @@ def nonzeros(M: ca.SX) -> ca.SX:
 # variables: a congruence keeps the inertia)
 HESSIANS = ("gauss_newton", "exact", "blend")
 BLEND_SHARES = (1.0, 0.5, 0.25, 0.125)
+BLEND_KEEP = 0.5  # of the convex curvature, at least, in every direction: a bounded step
 
 
 def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
-    """1 where the small symmetric M is positive semidefinite, its LDL' pivots no lower than
-    -rtol times its largest diagonal magnitude (a pivot within that of zero ends its
-    column: a semidefinite M's column below a zero pivot is zero), else 0."""
+    """1 where the small symmetric M is positive semidefinite, each LDL' pivot no lower than
+    -rtol times its own diagonal entry (a pivot within that of zero ends its column: a
+    semidefinite M's column below a zero pivot is zero), else 0. Pivot and diagonal entry
+    scale alike in a change of units (D M D), so the decision does not depend on them."""
     n = M.size1()
-    scale = ca.fabs(M[0, 0])
-    for j in range(1, n):
-        scale = ca.fmax(scale, ca.fabs(M[j, j]))
-    tol = rtol * scale + 1e-300
     L = [[ca.SX(0)] * n for _ in range(n)]
     d = [ca.SX(0)] * n
     ok = ca.SX(1)
     for j in range(n):
         dj = M[j, j]
+        tol = rtol * ca.fabs(dj) + 1e-300
         for k in range(j):
             dj = dj - L[j][k] * L[j][k] * d[k]
         ok = ca.logic_and(ok, dj >= -tol)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from ...derive import OcpFunctions
 from ...derive.constraints import hard_equalities
+from ...derive.ocp import HESSIANS
 from ...problem import Problem
 from ..base import SolverFamily, c_constants, merge_options
 from . import options as _options
@@ -77,7 +78,7 @@ class CgmresFamily(SolverFamily):
         preset's own settings first), its chord variants, then the continuation presets."""
         base = self.presets["gauss-newton"]
         out = [("gauss-newton", {})]
-        for hessian in ("gauss_newton", "exact"):
+        for hessian in HESSIANS:
             for gn in (1, 2, 3, 5):
                 for ls in (0, 1, 2):
                     diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
@@ -87,7 +88,7 @@ class CgmresFamily(SolverFamily):
         # the chord variants (gauss-newton-chord's options): cheaper, lose the hardest starts
         # of some vehicles (docs/vehicles_chord.md)
         chord = {"reuse_factorization": True}
-        for hessian in ("gauss_newton", "exact"):
+        for hessian in HESSIANS:
             for gn in (2, 3):
                 for ls in (0, 1):
                     diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),

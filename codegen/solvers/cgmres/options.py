@@ -22,8 +22,10 @@ class CGMRESOptions:
     gn_iterations: int = setting(1, "gauss_newton: Newton steps per update",
                                  kind="integer", minimum=1, c="GN_ITERATIONS")
     hessian: str = setting("gauss_newton", "gauss_newton: the LQ model's curvature, the stage "
-                           "cost's Hessian (Gauss-Newton) or the Hamiltonian's, convexified by "
-                           "the Gershgorin shift", kind="choice",
+                           "cost's Hessian (Gauss-Newton), the Hamiltonian's convexified by "
+                           "the Gershgorin shift (exact), or the cost's plus the largest share "
+                           "of the model's curvature of 1, 1/2, 1/4, 1/8, 0 that keeps the "
+                           "stage positive semidefinite (blend)", kind="choice",
                            choices=HESSIANS)
     reuse_factorization: bool = setting(False, "gauss_newton: the Newton steps after the "
                                         "first of an update reuse its Riccati factorization "
