@@ -90,6 +90,10 @@ class CGMRESOptions:
                                    minimum=1, c="CORRECTOR_STEPS")
     mu_floor: float = setting(0.005, "primal-dual: mu never drops below mu_floor * mu_old",
                               minimum=0, maximum=1, open_min=True, open_max=True, c="MU_FLOOR")
+    mu_band: float = setting(0.0, "primal-dual: after a step each mu is kept within "
+                             "[1/mu_band, mu_band] times gamma / w(U) at the new U (IPOPT's "
+                             "safeguard of the bound multipliers, its kappa_Sigma); 0: off",
+                             minimum=0, c="MU_BAND")
     recovery: str = setting("none", "after DIVERGED: nothing, or re-initialize at the next "
                             "update (and apply the fallback law meanwhile)", kind="choice",
                             choices=("none", "reinit"))
@@ -169,7 +173,8 @@ PRESETS = {
     # docs/firmware.md).
     "gauss-newton": CGMRESOptions(step="gauss_newton", formulation="primal_dual",
                                   recovery="reinit", residual_bound=0.0, gn_iterations=2,
-                                  hessian="exact", line_search=1, barrier_log_products=True),
+                                  hessian="exact", line_search=1, barrier_log_products=True,
+                                  mu_band=1e3),
 }
 # gauss-newton with its second Newton step a chord step on the first's Riccati factorization:
 # about 23 % fewer instructions per update (docs/benchmarks.md); not the default: it loses 12

@@ -219,9 +219,22 @@ class CGMRESController:
         out = np.where(cand < lower, lower, np.where(cand > upper, upper, cand))
         return out, bool(np.any(out != cand))
 
-    def _mu_step(self, mu, cand) -> np.ndarray:
+    def _mu_step(self, mu, cand, U) -> np.ndarray:
+        """cand, at least mu_floor * mu, and with mu_band within [1/mu_band, mu_band] times
+        the multiplier gamma / w(U) of the barrier at the new U (a step that jumps across an
+        input's range moves w far from where its linearization of mu held)."""
         floor = self.opts.mu_floor * mu
-        return np.where(cand < floor, floor, cand)
+        out = np.where(cand < floor, floor, cand)
+        band = self.opts.mu_band
+        if band > 0.0:
+            w, _, _ = self.bound_terms(U)
+            with np.errstate(divide="ignore"):
+                target = self.gamma / w
+            lo = np.where(self.kind == NONE, out, target / band)
+            hi = np.where(self.kind == NONE, out, target * band)
+            out = np.where(out < lo, lo, out)
+            out = np.where(out > hi, hi, out)
+        return out
 
     def _gmres(self, apply, b, guess, kmax, M=None):
         return gmres(apply, b, guess, kmax, M)
@@ -466,7 +479,7 @@ class CGMRESController:
         if not (np.all(np.isfinite(new)) and np.all(np.isfinite(Udot))):
             return DIVERGED
         if self.pd:
-            mu_new = self._mu_step(mu, mu + h * mudot)
+            mu_new = self._mu_step(mu, mu + h * mudot, new)
             if not np.all(np.isfinite(mu_new)):
                 return DIVERGED
             self.mu = mu_new
@@ -609,7 +622,7 @@ class CGMRESController:
                 return status | DIVERGED
             if self.pd:
                 dmu = np.where(self.kind == NONE, 0.0, (-G2 - mu * dw * dU) / w)
-                mu_new = self._mu_step(mu, mu + alpha * dmu)
+                mu_new = self._mu_step(mu, mu + alpha * dmu, new)
                 if not np.all(np.isfinite(mu_new)):
                     return status | DIVERGED
                 self.mu = mu_new
@@ -634,7 +647,7 @@ class CGMRESController:
         if not np.all(np.isfinite(new)):
             return DIVERGED
         if self.pd:
-            mu_new = self._mu_step(mu, mu + dmu)
+            mu_new = self._mu_step(mu, mu + dmu, new)
             if not np.all(np.isfinite(mu_new)):
                 return DIVERGED
             self.mu = mu_new
