@@ -124,3 +124,26 @@ def test_stagewise_runs_in_c_as_in_python(build_root, name, preset):
     report = verify(pr, preset=preset, root=build_root)
     assert report["passed"], report["failures"]
     assert report["max_rel_step_dev"] <= 1e-12 and report["max_rel_state_dev"] <= 1e-12
+
+
+@pytest.mark.parametrize("name", list(MATRIX))
+def test_blend_builds_compile_warning_free(tmp_path, name):
+    """The blend curvature (its positive-semidefinite tests are if_else chains in the stage
+    functions) of every small problem, gcc and clang, double and float."""
+    pr = small_problem(name)
+    gen = generate(pr, tmp_path / "gen", solver="cgmres", preset="gauss-newton",
+                   hessian="blend")
+    for cc in compilers():
+        _compile(gen.path, cc)
+    _compile(gen.path, compilers()[0], [f"-D{pr.name.upper()}_SINGLE_PRECISION"])
+
+
+@pytest.mark.parametrize("name", ["one_sided", "mixed_runtime"])
+def test_blend_runs_in_c_as_in_python(build_root, name):
+    """The blend with one-sided and unbounded inputs (the multiplier band skips an unbounded
+    one): closed loop and replay, C against Python."""
+    pr = small_problem(name)
+    pr.solver_options["hessian"] = "blend"
+    report = verify(pr, root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["initialized"]

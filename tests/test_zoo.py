@@ -82,3 +82,62 @@ def test_reactor_with_the_settings_tune_chose_tracks_like_the_oracle(build_root)
     assert report["tracked"] and report["max_rel_step_dev"] <= report["tolerance"]
     assert all(d > 0 for d in report["min_bound_distance"].values())
     assert report["mse"]["C_b"] <= 1.25 * report["oracle_mse"]["C_b"] + 1e-9, report
+
+
+# the start p3 of vehicles.md's eight-fast (seed 0): the unicycle backwards at its reverse
+# speed bound, where a full Newton step of the blend curvature jumps the speed across its range
+EIGHT_FAST_P3 = "-0.4764263398682923,0.20790996426803499,3.0985504475297483"
+
+
+@pytest.mark.parametrize("band", [0.0, 1e3])
+def test_mu_band_keeps_the_multipliers_of_a_jump_across_an_input_range(band):
+    """A step across an input's range leaves the multiplier's linearization far from the new
+    distance to the bounds: without the band the multipliers of the blend step grow past
+    1e100 within the first second and the update reports DIVERGED; with it every multiplier
+    stays within mu_band of gamma / w at every sample and no update diverges."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from codegen.check.closed_loop import RunSettings, simulate
+    from codegen.derive import OcpFunctions
+    from codegen.problem import load_problem
+    from codegen.solvers import get
+    from codegen.solvers.cgmres.options import PRESETS
+    from codegen.status import DIVERGED
+    problem = load_problem(EXAMPLES / "unicycle_cgmres.py")
+    options = replace(PRESETS["gauss-newton"], hessian="blend", mu_band=band)
+    ocp = OcpFunctions(problem)
+    scenario = replace(problem.scenario("eight-fast"), duration=1.0)
+    controller = get("cgmres").controller(problem, options, ocp, scenario)
+    worst, update = [], controller.update
+
+    def logged(t, x):
+        out = update(t, x)
+        w, _, _ = controller.bound_terms(controller.U)
+        worst.append(np.max(np.abs(np.log(controller.mu * w / controller.gamma))))
+        return out
+    controller.update = logged
+    x0 = np.array([float(v) for v in EIGHT_FAST_P3.split(",")])
+    with np.errstate(all="ignore"):  # the run without the band overflows
+        run = simulate(problem, controller, RunSettings.from_scenario(problem, scenario, x0=x0),
+                       ocp)
+    diverged = int(np.sum((np.asarray(run.status) & DIVERGED) != 0))
+    if band:
+        assert diverged == 0 and max(worst) <= np.log(band) * (1 + 1e-12), max(worst)
+    else:  # the failure the band is for
+        assert diverged > 0 and max(worst) > np.log(1e100), max(worst)
+
+
+@pytest.mark.slow
+def test_blend_tracks_the_jump_across_an_input_range_in_c_like_python(build_root):
+    """The same start through the C (mu_band on in the default preset): C against Python in
+    replay and closed loop, tracked, inputs inside their bounds, no DIVERGED sample."""
+    blend = EXAMPLES / "settings" / "blend_hessian.json"
+    proc = cli("verify", EXAMPLES / "unicycle_cgmres.py", "--scenario", "eight-fast",
+               "--duration", 3.0, f"--x0={EIGHT_FAST_P3}", "--json", "--settings", blend,
+               build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["passed"], report["failures"]
+    assert report["tracked"] and report["max_rel_step_dev"] <= report["tolerance"]
+    assert all(d > 0 for d in report["min_bound_distance"].values())

@@ -458,7 +458,10 @@ class OcpFunctions:
         Hessian of the stage Hamiltonian H = l + lambda' Phi (lambda the costate of the next
         stage), made positive semidefinite by the Gershgorin shift (each diagonal entry raised
         to the sum of the magnitudes off the diagonal of its row), so that P stays positive
-        semidefinite whatever the curvature of the model; in both, the general constraints'
+        semidefinite whatever the curvature of the model; for "blend" the cost's Hessian plus
+        the largest share of BLEND_SHARES of the model's curvature lambda' Phi'' that leaves
+        the stage (with diag(Sigma) on the inputs) at least BLEND_KEEP of its convex
+        curvature in every direction (0 where none does); in all, the general constraints'
         terms enter by their Gauss-Newton curvature (constraints.stage_curvature). Ruu is
         factored by an LDL' with pivots floored at 1e-10 of its largest diagonal entry. P
         packed (upper triangle, row by row); A, B by their nonzeros. With `factors`, also
@@ -543,7 +546,8 @@ class OcpFunctions:
 
         def convexified(cost, v, model=0, stages=()):
             """exact: the Gershgorin-shifted Hessian of the Lagrangian of the cost and the
-            model; gauss_newton: the cost's own Hessian. Plus the Gauss-Newton curvature of
+            model; gauss_newton: the cost's own Hessian; blend: the cost's plus a share of the
+            model's (riccati_backward). Plus the Gauss-Newton curvature of
             the constraint terms on `stages` (constraints.stage_curvature: positive
             semidefinite, and along a curved constraint's boundary no stiffer than the cost
             makes it)."""
