@@ -132,7 +132,7 @@ def test_blend_builds_compile_warning_free(tmp_path, name):
     functions) of every small problem, gcc and clang, double and float."""
     pr = small_problem(name)
     gen = generate(pr, tmp_path / "gen", solver="cgmres", preset="gauss-newton",
-                   hessian="blend")
+                   hessian="blend", mu_band=1e3)
     for cc in compilers():
         _compile(gen.path, cc)
     _compile(gen.path, compilers()[0], [f"-D{pr.name.upper()}_SINGLE_PRECISION"])
@@ -143,7 +143,7 @@ def test_blend_runs_in_c_as_in_python(build_root, name):
     """The blend with one-sided and unbounded inputs (the multiplier band skips an unbounded
     one): closed loop and replay, C against Python."""
     pr = small_problem(name)
-    pr.solver_options["hessian"] = "blend"
+    pr.solver_options.update(hessian="blend", mu_band=1e3)
     report = verify(pr, root=build_root)
     assert report["passed"], report["failures"]
     assert report["initialized"]

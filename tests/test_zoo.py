@@ -54,7 +54,8 @@ def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
     from codegen.derive import OcpFunctions
     from codegen.solvers import get
     from codegen.solvers.cgmres.options import PRESETS
-    options = replace(PRESETS["gauss-newton"], hessian=hessian)
+    options = replace(PRESETS["gauss-newton"], hessian=hessian,
+                      mu_band=1e3 if hessian == "blend" else 0.0)  # as blend_hessian.json
     feeds = []
     for unit in (1.0, 0.01):
         problem = cstr.make_problem(feed_unit=unit)
@@ -131,8 +132,9 @@ def test_mu_band_keeps_the_multipliers_of_a_jump_across_an_input_range(band):
 
 @pytest.mark.slow
 def test_blend_tracks_the_jump_across_an_input_range_in_c_like_python(build_root):
-    """The same start through the C (mu_band on in the default preset): C against Python in
-    replay and closed loop, tracked, inputs inside their bounds, no DIVERGED sample."""
+    """The same start through the C with the blend's settings file (mu_band 1e3): C against
+    Python in replay and closed loop, tracked, inputs inside their bounds, no DIVERGED
+    sample."""
     blend = EXAMPLES / "settings" / "blend_hessian.json"
     proc = cli("verify", EXAMPLES / "unicycle_cgmres.py", "--scenario", "eight-fast",
                "--duration", 3.0, f"--x0={EIGHT_FAST_P3}", "--json", "--settings", blend,

@@ -173,8 +173,7 @@ PRESETS = {
     # docs/firmware.md).
     "gauss-newton": CGMRESOptions(step="gauss_newton", formulation="primal_dual",
                                   recovery="reinit", residual_bound=0.0, gn_iterations=2,
-                                  hessian="exact", line_search=1, barrier_log_products=True,
-                                  mu_band=1e3),
+                                  hessian="exact", line_search=1, barrier_log_products=True),
 }
 # gauss-newton with its second Newton step a chord step on the first's Riccati factorization:
 # about 23 % fewer instructions per update (docs/benchmarks.md); not the default: it loses 12
