@@ -35,6 +35,21 @@ def test_perturbed_starts_are_seeded_and_scaled(unicycle):
         assert all(abs(x[i] - x0[i]) <= s for i, s in enumerate(unicycle.state_scales))
 
 
+@pytest.mark.fast
+def test_blend_candidates_carry_the_multiplier_band_of_its_settings_file(unicycle):
+    """The blend is searched, and used from its settings file, only with the multiplier band
+    its steps need (docs/cgmres.md): the same value in both, each candidate builds."""
+    from codegen.solvers import get
+    from codegen.solvers.cgmres.options import BLEND_MU_BAND
+    settings = json.loads((EXAMPLES / "settings" / "blend_hessian.json").read_text())
+    assert settings["options"] == {"hessian": "blend", "mu_band": BLEND_MU_BAND}
+    family = get("cgmres")
+    blends = [o for _, o in family.tune_candidates(unicycle) if o.get("hessian") == "blend"]
+    assert len(blends) == 16 and all(o["mu_band"] == BLEND_MU_BAND for o in blends)
+    for o in blends:
+        family.options_for(unicycle, "gauss-newton", **o)
+
+
 @pytest.mark.slow
 def test_tune_picks_the_cheapest_candidate_that_tracks_every_case(unicycle, build_root,
                                                                    tmp_path):

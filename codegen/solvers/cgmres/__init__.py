@@ -77,23 +77,19 @@ class CgmresFamily(SolverFamily):
         """The gauss-newton step over its budget (Hessian, Newton steps, trial lengths; the
         preset's own settings first), its chord variants, then the continuation presets."""
         base = self.presets["gauss-newton"]
+
+        def differing(hessian, gn, ls):  # from the preset; the blend with its multiplier band
+            diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
+                                      ("line_search", ls)) if getattr(base, k) != v}
+            return {**diff, "mu_band": _options.BLEND_MU_BAND} if hessian == "blend" else diff
+
         out = [("gauss-newton", {})]
-        for hessian in HESSIANS:
-            for gn in (1, 2, 3, 5):
-                for ls in (0, 1, 2):
-                    diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
-                                              ("line_search", ls)) if getattr(base, k) != v}
-                    if diff:
-                        out.append(("gauss-newton", diff))
+        out += [("gauss-newton", differing(h, gn, ls)) for h in HESSIANS for gn in (1, 2, 3, 5)
+                for ls in (0, 1, 2) if differing(h, gn, ls)]
         # the chord variants (gauss-newton-chord's options): cheaper, lose the hardest starts
         # of some vehicles (docs/vehicles_chord.md)
-        chord = {"reuse_factorization": True}
-        for hessian in HESSIANS:
-            for gn in (2, 3):
-                for ls in (0, 1):
-                    diff = {k: v for k, v in (("hessian", hessian), ("gn_iterations", gn),
-                                              ("line_search", ls)) if getattr(base, k) != v}
-                    out.append(("gauss-newton", {**diff, **chord}))
+        out += [("gauss-newton", {**differing(h, gn, ls), "reuse_factorization": True})
+                for h in HESSIANS for gn in (2, 3) for ls in (0, 1)]
         out += [("robust", {}), ("dissertation", {})]
         if hard_equalities(problem):  # only the Riccati sweep keeps them (options.validated)
             out = [(preset, o) for preset, o in out

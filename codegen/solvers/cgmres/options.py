@@ -180,6 +180,9 @@ PRESETS = {
 # of the 110 cases of the vehicles table (docs/vehicles_chord.md) where the default loses 1.
 PRESETS["gauss-newton-chord"] = replace(PRESETS["gauss-newton"], reuse_factorization=True)
 DEFAULT_PRESET = "gauss-newton"
+# the multiplier band the blend curvature is used with (examples/settings/blend_hessian.json,
+# tune's blend candidates): its longer steps can cross an input's range (docs/cgmres.md)
+BLEND_MU_BAND = 1e3
 
 # Variants compared by `nmpc-codegen report variants` (docs/robust_cgmres.md): name ->
 # (preset, option overrides, what it is).
