@@ -340,6 +340,8 @@ CASES = [
      ["k_max = 9", "N * nu = 5"]),
     ("option-fd-step", "a finite-difference step too large for the bounds",
      lambda: prepare(tiny(), fd_step=0.1), ["fd_step = 0.1", "input 'a'"]),
+    ("option-mu-band", "a multiplier band narrower than one",
+     lambda: prepare(tiny(), mu_band=0.5), ["mu_band = 0.5", "at least 1"]),
     ("option-formulation", "an unknown bound formulation",
      lambda: prepare(tiny(), formulation="penalty"), ["formulation = 'penalty'"]),
     ("option-reuse-continuation", "a factorization reused by a step that has none",

@@ -723,8 +723,8 @@ def nonzeros(M: ca.SX) -> ca.SX:
 
 # the LQ model's curvature of the gauss_newton step: the stage cost's Hessian; the
 # Hamiltonian's, Gershgorin-shifted; the cost's plus the largest share of the model's of
-# BLEND_SHARES that keeps the stage positive semidefinite (invariant to the units of the
-# variables: a congruence keeps the inertia)
+# BLEND_SHARES that leaves the stage BLEND_KEEP of its convex curvature in every direction
+# (invariant to the units of the variables: a congruence keeps the inertia)
 HESSIANS = ("gauss_newton", "exact", "blend")
 BLEND_SHARES = (1.0, 0.5, 0.25, 0.125)
 BLEND_KEEP = 0.5  # of the convex curvature, at least, in every direction: a bounded step

@@ -24,8 +24,9 @@ class CGMRESOptions:
     hessian: str = setting("gauss_newton", "gauss_newton: the LQ model's curvature, the stage "
                            "cost's Hessian (Gauss-Newton), the Hamiltonian's convexified by "
                            "the Gershgorin shift (exact), or the cost's plus the largest share "
-                           "of the model's curvature of 1, 1/2, 1/4, 1/8, 0 that keeps the "
-                           "stage positive semidefinite (blend)", kind="choice",
+                           "of the model's curvature of 1, 1/2, 1/4, 1/8, 0 that leaves the "
+                           "stage half its convex curvature in every direction (blend)",
+                           kind="choice",
                            choices=HESSIANS)
     reuse_factorization: bool = setting(False, "gauss_newton: the Newton steps after the "
                                         "first of an update reuse its Riccati factorization "
@@ -118,6 +119,9 @@ class CGMRESOptions:
                 "step = gauss_newton with reuse_factorization off (the gauss-newton preset); "
                 "the continuation and chord steps do not take it: declare it soft with a "
                 "weight")
+        if 0.0 < self.mu_band < 1.0:
+            raise ProblemError(f"solver option mu_band = {self.mu_band}: 0 (off) or at least 1 "
+                               "(the band [1/mu_band, mu_band] around gamma / w)")
         if self.stagewise and problem.general_constraints:
             raise ProblemError("solver option stagewise: not with general constraints (their "
                                "terms and violations are whole-horizon functions)")
