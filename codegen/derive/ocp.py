@@ -726,7 +726,7 @@ def nonzeros(M: ca.SX) -> ca.SX:
 # BLEND_SHARES that leaves the stage BLEND_KEEP of its convex curvature in every direction
 # (invariant to the units of the variables: a congruence keeps the inertia)
 HESSIANS = ("gauss_newton", "exact", "blend")
-BLEND_SHARES = (1.0, 0.5, 0.25, 0.125)
+BLEND_SHARES = (1.0, 0.25)  # 1, 1/2, 1/4, 1/8 track no more cases; 1 or 1/4 alone, fewer
 BLEND_KEEP = 0.5  # of the convex curvature, at least, in every direction: a bounded step
 
 

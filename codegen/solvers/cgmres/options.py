@@ -24,7 +24,7 @@ class CGMRESOptions:
     hessian: str = setting("gauss_newton", "gauss_newton: the LQ model's curvature, the stage "
                            "cost's Hessian (Gauss-Newton), the Hamiltonian's convexified by "
                            "the Gershgorin shift (exact), or the cost's plus the largest share "
-                           "of the model's curvature of 1, 1/2, 1/4, 1/8, 0 that leaves the "
+                           "of the model's curvature of 1, 1/4, 0 that leaves the "
                            "stage half its convex curvature in every direction (blend)",
                            kind="choice",
                            choices=HESSIANS)
