@@ -169,6 +169,21 @@ def test_terminal_equality_c_agrees_with_python(build_root, kind, horizon, bound
     assert report["closed_loop_checked"]
 
 
+def test_init_sweep_of_its_own_curvature_keeps_the_stages_rows(build_root):
+    """init_hessian: the init's Riccati sweep is a second set of stage functions, each stage
+    of riccati_stages with its own (the dock's rows two stages ahead): C against Python in
+    replay and closed loop, the equality held."""
+    pr = linear_cart("dock", bounded=True, horizon=6, target=0.2)
+    pr.solver_options.update(hessian="gauss_newton", init_hessian="exact")
+    report = verify(pr, root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8 and report["closed_loop_checked"]
+    gen = generate(pr, build_root / "init-sweep", solver="cgmres", force=True)
+    model = (gen.path / f"{pr.name}_model.h").read_text()
+    own = OcpFunctions(pr).riccati_stages.values()
+    assert own and all(f"{pr.name}_init_riccati_backward_{s}(" in model for s in own)
+
+
 def _cart_with(expr_of, lower=0.0, upper=0.0, extra=False, horizon=6, **kwargs):
     pr = linear_cart("free", horizon=horizon)
     if extra:  # two rows on every stage already

@@ -132,18 +132,20 @@ def test_blend_builds_compile_warning_free(tmp_path, name):
     functions) of every small problem, gcc and clang, double and float."""
     pr = small_problem(name)
     gen = generate(pr, tmp_path / "gen", solver="cgmres", preset="gauss-newton",
-                   hessian="blend", mu_band=1e3)
+                   hessian="blend", mu_band=1e3, init_hessian="exact")
+    assert f"{pr.name}_init_riccati_backward" in (gen.path / f"{pr.name}_model.h").read_text()
     for cc in compilers():
         _compile(gen.path, cc)
     _compile(gen.path, compilers()[0], [f"-D{pr.name.upper()}_SINGLE_PRECISION"])
 
 
-@pytest.mark.parametrize("name", ["one_sided", "mixed_runtime"])
-def test_blend_runs_in_c_as_in_python(build_root, name):
+@pytest.mark.parametrize("name,init", [("one_sided", "same"), ("mixed_runtime", "exact")])
+def test_blend_runs_in_c_as_in_python(build_root, name, init):
     """The blend with one-sided and unbounded inputs (the multiplier band skips an unbounded
-    one): closed loop and replay, C against Python."""
+    one), its init with the blend's or its own curvature (a second Riccati sweep): closed
+    loop and replay, C against Python."""
     pr = small_problem(name)
-    pr.solver_options.update(hessian="blend", mu_band=1e3)
+    pr.solver_options.update(hessian="blend", mu_band=1e3, init_hessian=init)
     report = verify(pr, root=build_root)
     assert report["passed"], report["failures"]
     assert report["initialized"]

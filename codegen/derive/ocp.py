@@ -440,13 +440,14 @@ class OcpFunctions:
                            ["U", "x0", "P", "dtau", "params", "weights"],
                            ["F", "J", "X", "L", "A", "B"] + ["E"][:len(merit)], {"cse": True})
 
-    def terminal_hessian(self, hessian: str = "gauss_newton") -> ca.Function:
+    def terminal_hessian(self, hessian: str = "gauss_newton", prefix: str = "") -> ca.Function:
         """(x_N, p_N, params, weights, dtau) -> g_xx / dtau (convexified for the exact
-        Hessian), upper triangle packed row by row: the start of the Riccati recursion."""
-        return self._riccati_functions(hessian)[0]
+        Hessian), upper triangle packed row by row: the start of the Riccati recursion.
+        `prefix` names a second set of the Riccati functions (the init's: "init_")."""
+        return self._riccati_functions(hessian, False, prefix)[0]
 
-    def riccati_backward(self, hessian: str = "gauss_newton",
-                         factors: bool = False) -> ca.Function:
+    def riccati_backward(self, hessian: str = "gauss_newton", factors: bool = False,
+                         prefix: str = "") -> ca.Function:
         """One backward step of the Riccati recursion of the LQ model of the optimality
         system, factorization and solve fused (each factor is used once):
 
@@ -467,7 +468,7 @@ class OcpFunctions:
         packed (upper triangle, row by row); A, B by their nonzeros. With `factors`, also
         the factor LD of Ruu (packed by pack_factor), for the chord steps of
         riccati_backward_vector."""
-        return self._riccati_functions(hessian, factors)[1]
+        return self._riccati_functions(hessian, factors, prefix)[1]
 
     @cached_property
     def state_equality_rows(self) -> bool:
@@ -513,21 +514,22 @@ class OcpFunctions:
         return {i: "first" if i == 0 else "last" if i == N - 1 else f"last_{N - i}"
                 for i in sorted(own)}
 
-    def riccati_backward_own(self, hessian: str = "gauss_newton",
-                             factors: bool = False) -> dict[int, ca.Function]:
+    def riccati_backward_own(self, hessian: str = "gauss_newton", factors: bool = False,
+                             prefix: str = "") -> dict[int, ca.Function]:
         """riccati_backward of each stage of riccati_stages, with its own rows
         (stage_equalities) and, on stage 0, the first-stage constraints' terms; its
         `ref_ahead` takes as many references from ref_{i+1} on as its rows' largest
         relative degree (the C passes the same pointer into the stage references)."""
-        return self._riccati_functions(hessian, factors)[2]
+        return self._riccati_functions(hessian, factors, prefix)[2]
 
-    def _riccati_functions(self, hessian: str, factors: bool = False):
+    def _riccati_functions(self, hessian: str, factors: bool = False, prefix: str = ""):
         cache = self.__dict__.setdefault("_riccati_cache", {})
-        if (hessian, factors) not in cache:
-            cache[hessian, factors] = self._make_riccati_functions(hessian, factors)
-        return cache[hessian, factors]
+        if (hessian, factors, prefix) not in cache:
+            cache[hessian, factors, prefix] = self._make_riccati_functions(hessian, factors,
+                                                                           prefix)
+        return cache[hessian, factors, prefix]
 
-    def _make_riccati_functions(self, hessian: str, factors: bool):
+    def _make_riccati_functions(self, hessian: str, factors: bool, prefix: str = ""):
         if hessian not in HESSIANS:
             raise ValueError(f"hessian {hessian!r}")
         pr = self.problem
@@ -642,15 +644,15 @@ class OcpFunctions:
                                       "B", "P_next", "p_next", "Sigma", "r"]
                                + ["x_ahead", "ref_ahead"][:len(extra)], names, {"cse": True})
 
-        name = pr.name
+        name = f"{pr.name}_{prefix}"
         G = convexified(pr.terminal_cost, x, 0, ("terminal",))
-        terminal = ca.Function(f"{name}_terminal_hessian",
+        terminal = ca.Function(f"{name}terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
-        own = {i: backward(f"{name}_riccati_backward_{suffix}",
+        own = {i: backward(f"{name}riccati_backward_{suffix}",
                            ("path", "first") if i == 0 else ("path",), i)
                for i, suffix in self.riccati_stages.items()}
-        return terminal, backward(f"{name}_riccati_backward", ("path",), None), own
+        return terminal, backward(f"{name}riccati_backward", ("path",), None), own
 
     @cached_property
     def riccati_backward_vector(self) -> ca.Function:

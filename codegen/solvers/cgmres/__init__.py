@@ -160,6 +160,11 @@ class CgmresFamily(SolverFamily):
                 functions += [] if options.stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)
             functions += list(ocp.riccati_backward_own(options.hessian, reuse).values())
+            if options.init_curvature != options.hessian:  # the init's own sweep
+                init = options.init_curvature
+                functions += [ocp.terminal_hessian(init, "init_"),
+                              ocp.riccati_backward(init, False, "init_"),
+                              *ocp.riccati_backward_own(init, False, "init_").values()]
         if ocp.violation is not None:
             functions.append(ocp.violation)
         if self._pulls(options, ocp):
@@ -196,6 +201,7 @@ class CgmresFamily(SolverFamily):
             "constraints": ocp.violation is not None,
             "equalities": ocp.has_hard_equalities,
             "state_equalities": ocp.state_equality_rows,
+            "init_sweep": gn and options.init_curvature != options.hessian,
             "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,
                             _own_stage_note(suffix))
                            for i, suffix in ocp.riccati_stages.items()] if gn else [],

@@ -28,6 +28,10 @@ class CGMRESOptions:
                            "stage half its convex curvature in every direction (blend)",
                            kind="choice",
                            choices=HESSIANS)
+    init_hessian: str = setting("same", "gauss_newton: the curvature of the init's Newton "
+                                "steps (same: hessian's; else one of its choices, a second set "
+                                "of Riccati stage functions)", kind="choice",
+                                choices=("same",) + HESSIANS)
     reuse_factorization: bool = setting(False, "gauss_newton: the Newton steps after the "
                                         "first of an update reuse its Riccati factorization "
                                         "(chord steps: new residual and right-hand side, the "
@@ -98,6 +102,11 @@ class CGMRESOptions:
     recovery: str = setting("none", "after DIVERGED: nothing, or re-initialize at the next "
                             "update (and apply the fallback law meanwhile)", kind="choice",
                             choices=("none", "reinit"))
+
+    @property
+    def init_curvature(self) -> str:
+        """The curvature of the init's Newton steps."""
+        return self.hessian if self.init_hessian == "same" else self.init_hessian
 
     def validated(self, problem) -> "CGMRESOptions":
         validate_settings(self)

@@ -67,14 +67,11 @@ class CGMRESController:
             reuse = options.reuse_factorization
             self._residual_lin = evaluator(self.ocp.residual_lin)
             self._residual_cost = evaluator(self.ocp.residual_cost) if reuse else None
-            self._terminal_hessian = evaluator(self.ocp.terminal_hessian(options.hessian))
-            self._backward = evaluator(self.ocp.riccati_backward(options.hessian, reuse))
-            # stage -> (its own function, the references its ref_ahead takes)
-            self._backward_own = {
-                i: (evaluator(f), _ahead_blocks(f, self.nref))
-                for i, f in self.ocp.riccati_backward_own(options.hessian, reuse).items()}
-            self._backward_blocks = _ahead_blocks(
-                self.ocp.riccati_backward(options.hessian, reuse), self.nref)
+            # the update's Riccati stage functions, and the init's (its own curvature)
+            self._sweeps = {False: self._sweep_functions(options.hessian, reuse, ""),
+                            True: self._sweep_functions(options.init_curvature, False, "init_")
+                            if options.init_curvature != options.hessian else None}
+            self._sweeps[True] = self._sweeps[True] or self._sweeps[False]
             self._forward = evaluator(self.ocp.riccati_forward)
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
@@ -294,7 +291,7 @@ class CGMRESController:
                     _, _, X, L, Anz, Bnz, *merit = (np.array(v).ravel() for v in
                                                     self._residual_lin(U, x0, P, dtau,
                                                                        self.params, self.weights))
-                    step = self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, -G)
+                    step = self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, -G, init=True)
                 else:
                     merit = []  # no hard equalities off the gauss_newton step (validated)
                     apply = self._smooth_operator(U, x0, P, dtau, F0, Sigma)
@@ -510,19 +507,31 @@ class CGMRESController:
             newmu[i] = mu[a] + f * (mu[b] - mu[a])
         self.U, self.mu = newU.ravel(), newmu.ravel()
 
-    def riccati(self, U, X, L, Anz, Bnz, P, dtau, Sigma, r) -> np.ndarray:
+    def _sweep_functions(self, hessian: str, reuse: bool, prefix: str) -> tuple:
+        """(terminal Hessian, shared stage function, {stage: (own function, its ahead
+        blocks)}, the shared one's ahead blocks) of one curvature."""
+        ocp = self.ocp
+        backward = ocp.riccati_backward(hessian, reuse, prefix)
+        own = {i: (evaluator(f), _ahead_blocks(f, self.nref))
+               for i, f in ocp.riccati_backward_own(hessian, reuse, prefix).items()}
+        return (evaluator(ocp.terminal_hessian(hessian, prefix)), evaluator(backward), own,
+                _ahead_blocks(backward, self.nref))
+
+    def riccati(self, U, X, L, Anz, Bnz, P, dtau, Sigma, r, init: bool = False) -> np.ndarray:
         """dU of the LQ model of the condensed optimality system (the stage curvature of
         options.hessian through the linearized prediction, plus diag(Sigma)) with right-hand
         side r at the plan U: backward sweep (Riccati, factor and solve fused), forward sweep
-        (ocp.riccati_backward/forward). L: the costates of stages 1..N."""
+        (ocp.riccati_backward/forward). L: the costates of stages 1..N. `init`: with the
+        init's curvature (options.init_hessian)."""
         N, nx, nu, nr = self.N, self.nx, self.nu, self.nref
         na, nb = Anz.size // N, Bnz.size // N
-        Pp = np.array(self._terminal_hessian(X[N * nx:], P[N * nr:], self.params, self.weights,
-                                             dtau)).ravel()
+        terminal, shared, own, blocks = self._sweeps[init]
+        Pp = np.array(terminal(X[N * nx:], P[N * nr:], self.params, self.weights,
+                               dtau)).ravel()
         pv = np.zeros(nx)
         K, k, LD = [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
-            backward, refs = self._backward_own.get(i, (self._backward, self._backward_blocks))
+            backward, refs = own.get(i, (shared, blocks))
             ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 1 + refs) * nr]) \
                 if self._ahead else ()
             out = backward(X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
