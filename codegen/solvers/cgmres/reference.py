@@ -67,11 +67,13 @@ class CGMRESController:
             reuse = options.reuse_factorization
             self._residual_lin = evaluator(self.ocp.residual_lin)
             self._residual_cost = evaluator(self.ocp.residual_cost) if reuse else None
-            # the update's Riccati stage functions, and the init's (its own curvature)
-            self._sweeps = {False: self._sweep_functions(options.hessian, reuse, ""),
-                            True: self._sweep_functions(options.init_curvature, False, "init_")
-                            if options.init_curvature != options.hessian else None}
-            self._sweeps[True] = self._sweeps[True] or self._sweeps[False]
+            # the update's Riccati stage functions (key False), and the init's (True): its
+            # own set where options.init_hessian gives it another curvature
+            update = self._sweep_functions(options.hessian, reuse, "")
+            self._sweeps = {False: update, True: update}
+            if options.init_curvature != options.hessian:
+                self._sweeps[True] = self._sweep_functions(options.init_curvature, False,
+                                                           "init_")
             self._forward = evaluator(self.ocp.riccati_forward)
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
             self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
