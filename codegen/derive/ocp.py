@@ -546,7 +546,7 @@ class OcpFunctions:
         Pm = unpack_upper(Pp, nx)
         z = ca.vertcat(x, u)
 
-        def convexified(cost, v, model=0, stages=()):
+        def convexified(cost, v, model=None, stages=()):
             """exact: the Gershgorin-shifted Hessian of the Lagrangian of the cost and the
             model; gauss_newton: the cost's own Hessian; blend: the cost's plus a share of the
             model's (riccati_backward). Plus the Gauss-Newton curvature of
@@ -554,13 +554,13 @@ class OcpFunctions:
             semidefinite, and along a curved constraint's boundary no stiffer than the cost
             makes it)."""
             if hessian == "exact":
-                out = gershgorin_psd(ca.hessian(cost + model, v)[0])
+                out = gershgorin_psd(ca.hessian(cost + (0 if model is None else model), v)[0])
             else:
                 out = ca.hessian(cost, v)[0]
             out = out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
                              for st in stages if constraints.of_stage(pr, st)),
                             ca.SX(v.numel(), v.numel()))
-            if hessian != "blend" or not isinstance(model, ca.SX):
+            if hessian != "blend" or model is None:
                 return out
             # the largest share of the model's curvature that leaves the stage (with the
             # barrier's curvature on the inputs) at least BLEND_KEEP of its convex curvature
@@ -645,7 +645,7 @@ class OcpFunctions:
                                + ["x_ahead", "ref_ahead"][:len(extra)], names, {"cse": True})
 
         name = f"{pr.name}_{prefix}"
-        G = convexified(pr.terminal_cost, x, 0, ("terminal",))
+        G = convexified(pr.terminal_cost, x, None, ("terminal",))
         terminal = ca.Function(f"{name}terminal_hessian",
                                [x, p, th, w, dtau], [ca.densify(pack_upper(G / dtau))],
                                ["x", "p", "params", "weights", "dtau"], ["P"], {"cse": True})
@@ -737,24 +737,19 @@ def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
     -rtol times its own diagonal entry (a pivot within that of zero ends its column: a
     semidefinite M's column below a zero pivot is zero), else 0. Pivot and diagonal entry
     scale alike in a change of units (D M D), so the decision does not depend on them."""
-    n = M.size1()
-    L = [[ca.SX(0)] * n for _ in range(n)]
-    d = [ca.SX(0)] * n
-    ok = ca.SX(1)
-    for j in range(n):
-        dj = M[j, j]
-        tol = rtol * ca.fabs(dj) + 1e-300
-        for k in range(j):
-            dj = dj - L[j][k] * L[j][k] * d[k]
-        ok = ca.logic_and(ok, dj >= -tol)
-        live = dj > tol
-        d[j] = ca.if_else(live, dj, 0)
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * d[k]
-            L[i][j] = ca.if_else(live, s / ca.if_else(live, dj, 1), 0)
-    return ok
+    ok, live = [ca.SX(1)], {}
+
+    def pivot(j, dj):
+        tol = rtol * ca.fabs(M[j, j]) + 1e-300
+        ok[0] = ca.logic_and(ok[0], dj >= -tol)
+        live[j] = dj > tol
+        return ca.if_else(live[j], dj, 0)
+
+    def below(j, s, dj, kept):
+        return ca.if_else(live[j], s / ca.if_else(live[j], dj, 1), 0)
+
+    _ldl_sweep(M, pivot, below)
+    return ok[0]
 
 
 def gershgorin_psd(M: ca.SX) -> ca.SX:
@@ -798,19 +793,29 @@ def ldl_factor(M: ca.SX, floor: float = 1e-10) -> tuple[list, list]:
     scale = ca.fabs(M[0, 0])
     for j in range(1, n):
         scale = ca.fmax(scale, ca.fabs(M[j, j]))
+    return _ldl_sweep(M, lambda j, dj: ca.fmax(dj, floor * scale),
+                      lambda j, s, dj, kept: s / kept)
+
+
+def _ldl_sweep(M: ca.SX, pivot, below) -> tuple[list, list]:
+    """The LDL' recursion of the small symmetric M, column by column: pivot(j, dj) the pivot
+    kept for the Schur complement's diagonal entry dj, below(j, s, dj, kept) the entry of L
+    under it for the Schur complement's entry s (ldl_factor floors the pivots, is_psd
+    tests them)."""
+    n = M.size1()
     L = [[ca.SX(0)] * n for _ in range(n)]
     d = [ca.SX(0)] * n
     for j in range(n):
         dj = M[j, j]
         for k in range(j):
             dj = dj - L[j][k] * L[j][k] * d[k]
-        d[j] = ca.fmax(dj, floor * scale)
+        d[j] = pivot(j, dj)
         L[j][j] = ca.SX(1)
         for i in range(j + 1, n):
             s = M[i, j]
             for k in range(j):
                 s = s - L[i][k] * L[j][k] * d[k]
-            L[i][j] = s / d[j]
+            L[i][j] = below(j, s, dj, d[j])
     return L, d
 
 

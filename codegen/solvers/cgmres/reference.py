@@ -226,9 +226,8 @@ class CGMRESController:
         out = np.where(cand < floor, floor, cand)
         band = self.opts.mu_band
         if band > 0.0:
-            w, _, _ = self.bound_terms(U)
-            with np.errstate(divide="ignore"):
-                target = self.gamma / w
+            w, _, _ = self.bound_terms(U)  # > 0: U is inside its bounds (1 where unbounded)
+            target = self.gamma / w
             lo = np.where(self.kind == NONE, out, target / band)
             hi = np.where(self.kind == NONE, out, target * band)
             out = np.where(out < lo, lo, out)
