@@ -13,6 +13,11 @@ Each row changes one thing against the product's mDMPC:
 - force bound: the subsystems' |tau_j| bound above Proposition 1's 318.1 N (the thrusters may
   then exceed 500 N; the applied input is clipped);
 - sample window: the MSE from t = 5 s (after the start transient) instead of t = 0.
+
+A second table reads Table 6.5 under the sample sets its MSE may be taken over (the text gives
+neither the window nor whether the start counts): every controller of the table on the robust
+scenario, the MSE over 20 s or the scenario's 40 s, with or without the sample at t = 0 (the
+start's error, X 0.5 m and psi pi/4 rad off the reference, which no controller acts on).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from codegen.problem import load_problem  # noqa: E402
 from codegen.solvers.dmpc import reference  # noqa: E402
 
 PRINTED = (0.0058, 0.0020, 0.0161)  # Table 6.5, mDMPC
+TABLE_6_5 = {"bsc": (0.0161, 0.0158, 0.0711), "nmpc": (0.0058, 0.0019, 0.0184),
+             "dmpc": (0.0054, 0.0026, 0.0173), "mdmpc": PRINTED}  # X, Y, psi
 
 
 def _without_reprediction():
@@ -91,6 +98,38 @@ def main() -> None:
             for k, v in saved.items():
                 setattr(cls, k, v)
     print(f"\nTable 6.5, mDMPC (X, Y, psi): {PRINTED}")
+    sample_windows(problem, family, ocp, labels)
+
+
+def sample_windows(problem, family, ocp, labels) -> None:
+    """Each controller's closed loop once (40 s), its MSE over four sample sets, against the
+    printed figures: ours / printed per entry."""
+    import math
+    scenario = problem.scenario("dmpc-robust-1.3")
+    runs = {}
+    for name in TABLE_6_5:
+        controller = family.controller(problem, family.options_for(problem, controller=name),
+                                       ocp, scenario)
+        runs[name] = simulate(problem, controller, RunSettings.from_scenario(
+            problem, scenario, 40.0), ocp)
+    dt = problem.sample_time
+    windows = [("t = 0 to 20 s (the product's)", 20.0, None),
+               ("t = 0.1 to 20 s (the start not counted)", 20.0, dt),
+               ("t = 0 to 40 s", 40.0, None), ("t = 0.1 to 40 s", 40.0, dt)]
+    print("\n| samples | " + " | ".join(f"{c} X / Y / psi, ours / printed" for c in TABLE_6_5)
+          + " | mean abs log ratio: all / bsc | mdmpc MSE X / Y / psi |")
+    print("|---|" + "---|" * (len(TABLE_6_5) + 2))
+    for wname, until, since in windows:
+        cells, logs = [], {}
+        for name, printed in TABLE_6_5.items():
+            mse = tracking_mse(problem, runs[name], until=until, since=since)
+            ratios = [mse[k] / v for k, v in zip(labels, printed)]
+            logs[name] = [abs(math.log(r)) for r in ratios]
+            cells.append(" / ".join(f"{r:.2f}" for r in ratios))
+        every = sum(logs.values(), [])
+        print(f"| {wname} | " + " | ".join(cells) + f" | {sum(every) / len(every):.3f} / "
+              f"{sum(logs['bsc']) / 3:.3f} | " + " / ".join(f"{mse[k]:.4f}" for k in labels)
+              + " |", flush=True)
 
 
 if __name__ == "__main__":
