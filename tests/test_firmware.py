@@ -154,3 +154,26 @@ def test_float_build_has_no_double_arithmetic(tmp_path, cc, example):
                                "-I", str(out), "-c", str(c), "-o", str(tmp_path / "x.o")],
                               capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("example,scenario", [
+    ("cartpole", "step-back"), ("bicycle_car", "launch"), ("two_link_arm", "reach"),
+    ("quadrotor", "catch"), ("cstr", "cold-start")])
+def test_float_build_of_a_zoo_vehicle_tracks_like_the_double_build(build_root, example,
+                                                                    scenario):
+    """The firmware's precision on vehicles of other characters than the Falcon (an unstable
+    pendulum, a launch from an input bound, configuration-dependent inertia, 12 states, a
+    reactor whose variables differ in scale by 1e4): the float closed loop initializes, tracks
+    where the double one does, keeps its inputs finite and inside the bounds, and its MSE
+    stays within 1.1 times the double's (measured: 1.03 at worst, the reactor's cold start;
+    docs/firmware_tables.md)."""
+    from codegen.check.verify import float_against_double
+    problem = load_problem(ROOT / "examples" / f"{example}.py")
+    report = float_against_double(problem, scenario, root=build_root)
+    assert report["passed"], report["failures"]
+    double, single = report["double"], report["float"]
+    assert double["tracked"] and single["tracked"] and single["initialized"]
+    for k, mse in double["mse"].items():
+        assert single["mse"][k] <= 1.1 * mse + 1e-9, (k, single["mse"][k], mse)
+    assert np.all(np.isfinite(report["_runs"]["float C"].u))
+    assert min(single["min_bound_distance"].values()) >= 0.0, single["min_bound_distance"]
