@@ -163,10 +163,10 @@ def test_float_build_of_a_zoo_vehicle_tracks_like_the_double_build(build_root, e
                                                                     scenario):
     """The firmware's precision on vehicles of other characters than the Falcon (an unstable
     pendulum, a launch from an input bound, configuration-dependent inertia, 12 states, a
-    reactor whose variables differ in scale by 1e3 and more): the float closed loop initializes, tracks
-    where the double one does, keeps its inputs finite and inside the bounds, and its MSE
-    stays within 1.1 times the double's (measured: 1.03 at worst, the reactor's cold start;
-    docs/firmware_tables.md)."""
+    reactor whose variables differ in scale by 1e3 and more): the float closed loop
+    initializes, tracks where the double one does, keeps its inputs finite and inside the
+    bounds, and its MSE stays within 1.1 times the double's (measured: 1.03 at worst, the
+    reactor's cold start; docs/firmware_tables.md)."""
     from codegen.check.verify import float_against_double
     problem = load_problem(ROOT / "examples" / f"{example}.py")
     report = float_against_double(problem, scenario, root=build_root)
