@@ -42,9 +42,11 @@ def sine_path(s):
 
 
 def make_problem(objective: int, name: str | None = None, horizon: int = 10):
-    if objective not in (1, 2):
-        raise ValueError(f"objective {objective!r}: 1 (Path Convergence) or 2 (Speed "
-                         "Assignment)")
+    """objective 1, 2, or 3: objective 2 plus lexicographic_weight times objective 1 (the
+    second solve of the generated LO-MOMPC, its weight the multiplier of J1 <= J1* + eps)."""
+    if objective not in (1, 2, 3):
+        raise ValueError(f"objective {objective!r}: 1 (Path Convergence), 2 (Speed "
+                         "Assignment) or 3 (2 plus a weight times 1)")
     ocp = Problem(name or f"falcon_lo_mompc{objective}", sample_time=0.1, horizon=horizon)
     x = ocp.states(["X", "Y", "psi", "u", "v", "r", "s", "sdot", "s_r"],
                    scale=[0.5, 0.5, 1.0, 0.2, 0.2, 0.2, 1.0, 0.5, 1.0])
@@ -62,7 +64,7 @@ def make_problem(objective: int, name: str | None = None, horizon: int = 10):
     def quad(weights, e):
         return ca.dot(ca.DM(weights) * e, e)
 
-    if objective == 1:
+    def objective_1():
         p_u, p_r = speed * sdot, kappa * sdot                      # (5.11b), (5.11d)
         dx, dy = X - pos[0], Y - pos[1]
         e_psi = heading - psi                                      # (5.40)
@@ -71,13 +73,21 @@ def make_problem(objective: int, name: str | None = None, horizon: int = 10):
         velocity = ca.vertcat(u - p_u * ca.cos(e_psi), v - p_u * ca.sin(e_psi), r - p_r)
         error = ca.vertcat(kinematic, velocity)                    # (5.41), p_v = 0
         error_control = ca.jtimes(velocity, ocp.x_sym, f)         # tau~ of (5.42)-(5.44)
-        ocp.set_stage_cost(quad(Q1, error) + quad(R, ca.vertcat(error_control, a_s)))
-        ocp.set_terminal_cost(quad(P1, error))
-    else:
+        return quad(Q1, error) + quad(R, ca.vertcat(error_control, a_s)), quad(P1, error)
+
+    def objective_2():
         xi = ca.vertcat(X, Y, psi, u, v, r, s)
         xi_t = ca.vertcat(pos_r, heading_r, u_r, 0, kappa_r * u_r / speed_r, s_r)
-        ocp.set_stage_cost(quad(Q2, xi - xi_t) + quad(R, w))
-        ocp.set_terminal_cost(quad(P2, xi - xi_t))
+        return quad(Q2, xi - xi_t) + quad(R, w), quad(P2, xi - xi_t)
+
+    if objective == 3:
+        c1 = ocp.parameter("lexicographic_weight", 1.0)
+        (l1, V1), (l2, V2) = objective_1(), objective_2()
+        stage, terminal = (l2 + c1 * l1) / (1 + c1), (V2 + c1 * V1) / (1 + c1)
+    else:
+        stage, terminal = (objective_1 if objective == 1 else objective_2)()
+    ocp.set_stage_cost(stage)
+    ocp.set_terminal_cost(terminal)
     ocp.constrain(sdot, lower=0.0, name="forward_motion")
     ocp.add_scenario(Scenario("sine", lambda t: [], x0=X0, duration=30.0,
                               description="p(s) = (s, sin s) from x0 = [0.5, 0, ...], s(0) = 0"))
@@ -86,4 +96,5 @@ def make_problem(objective: int, name: str | None = None, horizon: int = 10):
 
 primary = make_problem(1)
 secondary = make_problem(2)
+weighted = make_problem(3, "falcon_lo_mompc_weighted")
 problem = primary

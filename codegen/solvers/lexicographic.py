@@ -1,0 +1,416 @@
+"""Lexicographic MPC (LO-MOMPC, dissertation Algorithm 4) as generated C over two generated
+solvers, and its Python reference.
+
+J1 <= J1* + epsilon couples every stage of the horizon, so no stage-wise Newton step takes it
+(docs/lo_mompc.md). Its solution is that of objective 2 plus w times objective 1 for the
+multiplier w of the bound, so the second solve is a search over w, each trial an update of a
+generated solver of that weighted problem (w one of its parameters): every update
+
+1. the first solver (objective 1) updates; J1* = J1 of its plan, epsilon = rel |J1*| + abs;
+2. `trials` instances of the weighted solver update: the first from the first solver's plan
+   of the last update, at the last chosen w; the others from the chosen plan of the last
+   update, w multiplied or divided by `step` until J1 <= J1* + epsilon is bracketed, then
+   bisected in log w;
+3. the input of the trial of least J2 among those meeting the bound is returned, its plan
+   shared by the searching instances for the next update; if none meets it, the first
+   solver's (FALLBACK), which does, and w grows by `step`.
+
+So the returned plan meets the bound at every update by construction, with fixed work (one
+update of the first solver, `trials` of the second, `trials + 1` evaluations of the
+objectives). The generated folder holds both solver folders, the objectives by CasADi and the
+driver (templates/lexicographic); `LexicographicReference` is the same algorithm over the two
+solvers' Python references, and `load_lexicographic` binds the C for the closed-loop checks."""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .. import __version__
+from ..errors import ProblemError, UsageError
+from ..paths import exclusive, template_root
+from ..problem import Problem
+from ..status import (BAD_ARGUMENT, BAD_TIME, DIVERGED, FALLBACK, NO_REFERENCE,
+                      NONFINITE_INPUT, NOT_INITIALIZED, OK)
+
+REFUSED = BAD_TIME | NONFINITE_INPUT | NOT_INITIALIZED | BAD_ARGUMENT | NO_REFERENCE
+
+
+@dataclass(frozen=True)
+class LexicographicSettings:
+    """The search of the multiplier; the tolerance epsilon = relative |J1*| + absolute (the
+    text leaves it open: docs/lo_mompc.md)."""
+    trials: int = 5
+    step: float = 4.0
+    weight_initial: float = 1.0
+    weight_min: float = 1e-3
+    weight_max: float = 1e7
+    relative_tolerance: float = 0.01
+    absolute_tolerance: float = 0.1
+    # Newton steps of the weighted solver per update: its stage cost is stiff where w is
+    # large, and 4 steps leave the surge oscillating there (docs/lo_mompc.md)
+    second_iterations: int = 8
+    weight: str = "lexicographic_weight"
+
+    def validated(self) -> "LexicographicSettings":
+        if not (isinstance(self.trials, int) and self.trials >= 2):
+            raise UsageError(f"lexicographic trials = {self.trials!r}: an integer >= 2 (one "
+                             "from the first solver's plan, at least one search trial)")
+        if not (math.isfinite(self.step) and self.step > 1.0):
+            raise UsageError(f"lexicographic step = {self.step!r}: a finite factor > 1")
+        if not (0.0 < self.weight_min <= self.weight_initial <= self.weight_max
+                and math.isfinite(self.weight_max)):
+            raise UsageError("lexicographic weights: need 0 < weight_min <= weight_initial <= "
+                             f"weight_max < inf, got {self.weight_min}, "
+                             f"{self.weight_initial}, {self.weight_max}")
+        for name in ("relative_tolerance", "absolute_tolerance"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise UsageError(f"lexicographic {name} = {v!r}: finite and >= 0")
+        if not (isinstance(self.second_iterations, int) and self.second_iterations >= 1):
+            raise UsageError(f"lexicographic second_iterations = {self.second_iterations!r}: "
+                             "an integer >= 1")
+        return self
+
+
+def objectives_function(primary: Problem, secondary: Problem,
+                        name: str = "lexicographic") -> ca.Function:
+    """(U, x0) -> (J1, J2): the two objectives of a plan by single shooting, without barrier
+    or penalty terms, at the problems' default parameters and weights."""
+    from ..derive import OcpFunctions
+    n = primary.N * primary.nu
+    U, x0 = ca.SX.sym("U", n), ca.SX.sym("x0", primary.nx)
+    costs = []
+    for pr in (primary, secondary):
+        ocp = OcpFunctions(pr, hard_terms=False)
+        costs.append(ocp.cost(U, x0, ca.DM.zeros(0, 1), pr.prediction_step,
+                              pr.default_parameters(), pr.default_weights()))
+    return ca.Function(f"{name}_objectives", [U, x0], costs, ["U", "x0"], ["J1", "J2"])
+
+
+def check_pair(primary: Problem, weighted: Problem, secondary: Problem, weight: str) -> None:
+    """The three problems must describe one vehicle and horizon; the weighted one carries the
+    multiplier as a parameter."""
+    for other in (weighted, secondary):
+        for what in ("state_names", "input_names"):
+            if list(getattr(primary, what)) != list(getattr(other, what)):
+                raise ProblemError(f"lexicographic MPC: {primary.name} and {other.name} differ "
+                                   f"in {what.replace('_', ' ')}")
+        if other.N != primary.N or other.prediction_step != primary.prediction_step \
+                or other.sample_time != primary.sample_time:
+            raise ProblemError(f"lexicographic MPC: {primary.name} and {other.name} differ in "
+                               "horizon, prediction step or sample time")
+        bounds = [(i.lower, i.upper) for i in other.input_specs]
+        if bounds != [(i.lower, i.upper) for i in primary.input_specs]:
+            raise ProblemError(f"lexicographic MPC: {primary.name} and {other.name} differ in "
+                               "their input bounds")
+    if primary.nref or weighted.nref or secondary.nref:
+        raise ProblemError("lexicographic MPC: reference signals are not taken (the objectives "
+                           "are evaluated without them); put the path in the problems")
+    if weight not in [p.name for p in weighted.parameter_specs]:
+        raise ProblemError(f"lexicographic MPC: {weighted.name} has no parameter {weight!r} "
+                           "(the multiplier of objective 1 in its cost)")
+
+
+@dataclass
+class LexicographicFolder:
+    """A generated lexicographic folder: `path`/<first>/, `path`/<second>/, the driver."""
+    path: Path
+    name: str
+    first: object      # build.Generated of objective 1
+    second: object     # build.Generated of objective 2 plus w times objective 1
+    objectives: ca.Function
+    settings: LexicographicSettings = field(default_factory=LexicographicSettings)
+
+    def controller(self) -> "LexicographicReference":
+        return LexicographicReference(self)
+
+
+def generate_lexicographic(primary: Problem, weighted: Problem, secondary: Problem,
+                           out: str | Path, name: str | None = None,
+                           settings: LexicographicSettings | None = None,
+                           force: bool = False) -> LexicographicFolder:
+    """Emit the folder: both solvers (the second with `second_iterations` Newton steps), the
+    objectives (CasADi), the driver and a CMakeLists that builds them as one library."""
+    from .. import build
+    from ..emit.casadi_c import casadi_sources, casadi_work_sizes
+    from ..emit.folder import check_output_folder, metadata, problem_hash, write_folder
+    from ..emit.render import environment, render
+    settings = (settings or LexicographicSettings()).validated()
+    check_pair(primary, weighted, secondary, settings.weight)
+    out = Path(out)
+    name = name or f"{primary.name}_lexicographic"
+    if name in (primary.name, weighted.name):
+        raise UsageError(f"lexicographic MPC: the folder's name {name!r} is a solver's")
+    check_output_folder(out, force)
+    first = build.generate(primary, out / primary.name, force=force)
+    second = build.generate(weighted, out / weighted.name, force=force,
+                            gn_iterations=settings.second_iterations)
+    for g in (first, second):
+        if getattr(g.options, "step", None) != "gauss_newton":
+            raise ProblemError(f"lexicographic MPC: {g.problem.name} builds a "
+                               f"{g.solver_name} solver without the gauss_newton step (its "
+                               "updates must take a plan set between them)")
+    pd = first.options.formulation == "primal_dual"
+    if (second.options.formulation == "primal_dual") != pd:
+        raise ProblemError(f"lexicographic MPC: {primary.name} and {weighted.name} build "
+                           "different input-bound formulations")
+    fn = objectives_function(primary, secondary, name)
+    files = casadi_sources([fn], name, f"{name}_objectives")
+    ctx = {"p": name, "P": name.upper(), "a": primary.name, "A": primary.name.upper(),
+           "b": weighted.name, "B": weighted.name.upper(), "pd": pd, "version": __version__,
+           "casadi": casadi_work_sizes([fn]), "single_precision": False,
+           **{k: v for k, v in asdict(settings).items() if k != "second_iterations"}}
+    digest = problem_hash({"objectives": files, "context": {k: str(v) for k, v in ctx.items()},
+                           "first": _hash_of(out / primary.name),
+                           "second": _hash_of(out / weighted.name)})
+    ctx["problem_hash"] = digest
+    env = environment(template_root() / "lexicographic")
+    files[f"{name}_config.h"] = render(env, "config.h.j2", ctx)
+    files[f"{name}.h"] = render(env, "lexicographic.h.j2", ctx)
+    files[f"{name}.c"] = render(env, "lexicographic.c.j2", ctx)
+    files["CMakeLists.txt"] = render(env, "CMakeLists.txt.j2", ctx)
+    files["metadata.json"] = metadata(
+        "lexicographic", name, digest, {**asdict(settings), "first": primary.name,
+                                        "second": weighted.name}, list(files),
+        {"states": list(primary.state_names), "inputs": list(primary.input_names),
+         "N": int(primary.N), "sample_time": float(primary.sample_time)})
+    write_folder(out, files, force=True)
+    return LexicographicFolder(out, name, first, second, fn, settings)
+
+
+def _hash_of(folder: Path) -> str:
+    return json.loads((folder / "metadata.json").read_text())["problem_hash"]
+
+
+@dataclass
+class Sample:
+    J1_star: float
+    epsilon: float
+    J1: float
+    J2: float
+    J2_first: float
+    weight: float
+    chosen: int
+
+
+class LexicographicReference:
+    """The driver of the generated C in Python, over the solvers' Python references (the same
+    operations in the same order): init(t, x) / update(t, x) -> (u, status)."""
+
+    def __init__(self, folder: LexicographicFolder):
+        self.s = folder.settings
+        self.first = folder.first.controller()
+        self.trial = [folder.second.controller() for _ in range(self.s.trials)]
+        self.windex = [p.name for p in folder.second.problem.parameter_specs].index(
+            self.s.weight)
+        self.objectives = folder.objectives
+        self.nu, self.n = folder.first.problem.nu, folder.first.problem.N * \
+            folder.first.problem.nu
+        self.pd = self.first.pd
+        self.weight = self.s.weight_initial
+        self.rel, self.abs = self.s.relative_tolerance, self.s.absolute_tolerance
+        self.U = np.zeros(self.n)
+        self.U_first = np.zeros(self.n)
+        self.initialized = False
+        self.residual_norm = 0.0
+        self.log: list[Sample] = []
+
+    def set_tolerance(self, relative: float, absolute: float) -> int:
+        if not (math.isfinite(relative) and math.isfinite(absolute) and relative >= 0.0
+                and absolute >= 0.0):
+            return BAD_ARGUMENT
+        self.rel, self.abs = float(relative), float(absolute)
+        return OK
+
+    def _objectives(self, U, x) -> tuple[float, float]:
+        J1, J2 = self.objectives(U, x)
+        return float(J1), float(J2)
+
+    def _clamp(self, w: float) -> float:
+        s = self.s
+        return s.weight_min if w < s.weight_min else (s.weight_max if w > s.weight_max else w)
+
+    def _state(self, U, Udot, mu):
+        return np.concatenate([U, Udot] + ([mu] if self.pd else []))
+
+    def _sample(self, t, x, first: bool):
+        x = np.asarray(x, dtype=float)
+        if first:
+            u, status = self.first.init(t, x)
+        else:
+            prev = self.first.get_state()
+            u, status = self.first.update(t, x)
+        if status & REFUSED:
+            return u, status
+        U_first = self.first.get_solution()[0]
+        J1_star, J2_first = self._objectives(U_first, x)
+        epsilon = self.rel * abs(J1_star) + self.abs
+        bound = J1_star + epsilon
+        lo = hi = 0.0
+        have_lo = have_hi = False
+        best = None
+        for k, solver in enumerate(self.trial):
+            if k == 0 or (not have_lo and not have_hi):
+                w = self.weight
+            elif not have_hi:
+                w = math.exp(lo) * self.s.step
+            elif not have_lo:
+                w = math.exp(hi) / self.s.step
+            else:
+                w = math.exp(0.5 * (lo + hi))
+            w = self._clamp(w)
+            solver.set_parameter(self.windex, w)
+            if first:
+                ut, st = solver.init(t, x)
+            else:
+                if k == 0:
+                    solver.set_state(prev)
+                ut, st = solver.update(t, x)
+            J1, J2 = self._objectives(solver.get_solution()[0], x)
+            feasible = not st & (DIVERGED | REFUSED) and J1 <= bound and math.isfinite(J2)
+            if k >= 1:
+                if feasible:
+                    hi = hi if have_hi and hi < math.log(w) else math.log(w)
+                    have_hi = True
+                else:
+                    lo = lo if have_lo and lo > math.log(w) else math.log(w)
+                    have_lo = True
+            if feasible and (best is None or J2 < best[2]):
+                best = (k, J1, J2, w, st, np.array(ut, dtype=float))
+        if best is not None:
+            k, J1, J2, w, status, u = best
+            self.weight = self._clamp(w)
+            U, Udot = self.trial[k].get_solution()
+            mu = self.trial[k].mu.copy() if self.pd else None
+            chosen = k
+        else:
+            self.weight = self._clamp(self.weight * self.s.step)
+            U, Udot = U_first.copy(), np.zeros(self.n)
+            mu = self.trial[0].mu.copy() if self.pd else None
+            status |= FALLBACK
+            J1, J2, chosen = J1_star, J2_first, -1
+        self.U, self.U_first = U.copy(), U_first.copy()
+        state = self._state(U, Udot, mu)
+        for k in range(1, self.s.trials):
+            if k != chosen:
+                self.trial[k].set_state(state)
+        self.log.append(Sample(J1_star, epsilon, J1, J2, J2_first, self.weight, chosen))
+        return np.array(u, dtype=float), status
+
+    def init(self, t: float, x):
+        self.weight = self.s.weight_initial
+        self.log.clear()
+        u, status = self._sample(t, x, True)
+        self.initialized = not status & REFUSED
+        return u, status
+
+    def update(self, t: float, x):
+        if not self.initialized:
+            return self.first.update(t, x)
+        return self._sample(t, x, False)
+
+    def get_solution(self) -> np.ndarray:
+        return self.U.copy()
+
+    def get_first_solution(self) -> np.ndarray:
+        return self.U_first.copy()
+
+
+class LexicographicBinding:
+    """The generated C (double) through ctypes: the same calls as LexicographicReference."""
+
+    NSAMPLE = 7
+
+    def __init__(self, folder: LexicographicFolder, root: Path):
+        self.folder = folder
+        lib = shared_library(folder, Path(root))
+        self.lib = ctypes.CDLL(str(lib))
+        p = folder.name
+        pr = folder.first.problem
+        self.nx, self.nu, self.n = pr.nx, pr.nu, pr.N * pr.nu
+        D, V = ctypes.c_double, ctypes.c_void_p
+        arr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+        self._f = {}
+        for fn, res, args in (("workspace_bytes", ctypes.c_size_t, []),
+                              ("setup", None, [V]),
+                              ("init", ctypes.c_uint, [V, D, arr, arr]),
+                              ("update", ctypes.c_uint, [V, D, arr, arr]),
+                              ("set_tolerance", ctypes.c_uint, [V, D, D]),
+                              ("last_sample", None, [V, arr]),
+                              ("get_solution", None, [V, arr]),
+                              ("get_first_solution", None, [V, arr])):
+            f = getattr(self.lib, f"{p}_{fn}")
+            f.restype, f.argtypes = res, args
+            self._f[fn] = f
+        self.ws = ctypes.create_string_buffer(int(self._f["workspace_bytes"]()))
+        self._f["setup"](self.ws)
+        self.residual_norm = 0.0
+        self.log: list[Sample] = []
+
+    def _call(self, fn, t, x):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (self.nx,):
+            raise ValueError(f"x: expected shape ({self.nx},), got {x.shape}")
+        u = np.zeros(self.nu)
+        status = int(self._f[fn](self.ws, float(t), x, u))
+        if not status & REFUSED:
+            s = np.zeros(self.NSAMPLE)
+            self._f["last_sample"](self.ws, s)
+            self.log.append(Sample(*[float(v) for v in s[:6]], int(s[6])))
+        return u, status
+
+    def init(self, t, x):
+        self.log.clear()
+        return self._call("init", t, x)
+
+    def update(self, t, x):
+        return self._call("update", t, x)
+
+    def set_tolerance(self, relative, absolute) -> int:
+        return int(self._f["set_tolerance"](self.ws, float(relative), float(absolute)))
+
+    def get_solution(self) -> np.ndarray:
+        U = np.zeros(self.n)
+        self._f["get_solution"](self.ws, U)
+        return U
+
+    def get_first_solution(self) -> np.ndarray:
+        U = np.zeros(self.n)
+        self._f["get_first_solution"](self.ws, U)
+        return U
+
+
+def shared_library(folder: LexicographicFolder, root: Path) -> Path:
+    """Build the folder's C as one shared library (-O2 -ffp-contract=off, -Werror), cached
+    by the digest of every source of the folder and its two solver folders."""
+    from ..build import cmake_build
+    digest = hashlib.sha256()
+    for path in sorted(Path(folder.path).rglob("*")):
+        if path.is_file() and path.suffix in (".c", ".h", ".txt"):
+            digest.update(str(path.relative_to(folder.path)).encode() + b"\0"
+                          + path.read_bytes())
+    build = Path(root) / "binding" / f"{folder.name}-{digest.hexdigest()[:12]}"
+    lib = build / f"lib{folder.name}.so"
+    with exclusive(build):
+        if not lib.exists():
+            P = folder.name.upper()
+            cmake_build(Path(folder.path), build / "cmake", {
+                f"{P}_SHARED": "ON", f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
+                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder.path} for Python")
+            built = build / "cmake" / f"lib{folder.name}.so"
+            if not built.exists():
+                raise UsageError(f"building {folder.path}: lib{folder.name}.so not produced")
+            built.replace(lib)
+    return lib
+
+
+def load_lexicographic(folder: LexicographicFolder, root: Path) -> LexicographicBinding:
+    return LexicographicBinding(folder, root)
