@@ -27,6 +27,7 @@ import casadi as ca
 from falcon_model import TABLE_2_1, dynamics
 
 from codegen import Problem, Scenario
+from codegen.solvers.lexicographic import Lexicographic
 
 X0 = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 Q1 = [1e5, 1e5, 1e3, 1e3, 1e-3, 1e-3]          # (5.5.2) without the zero 7th entry
@@ -98,3 +99,5 @@ primary = make_problem(1)
 secondary = make_problem(2)
 weighted = make_problem(3, "falcon_lo_mompc_weighted")
 problem = primary
+# the generated LO-MOMPC (codegen/solvers/lexicographic.py): build with --controller lexicographic
+lexicographic = Lexicographic(primary, weighted, secondary, name="falcon_lo_mompc")

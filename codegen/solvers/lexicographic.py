@@ -120,6 +120,41 @@ def check_pair(primary: Problem, weighted: Problem, secondary: Problem, weight: 
 
 
 @dataclass
+class Lexicographic:
+    """A lexicographic MPC declared in a problem file (`lexicographic = Lexicographic(...)`):
+    objective 1's problem, the weighted problem (objective 2 plus the parameter `settings.weight`
+    times objective 1) and objective 2's (for J2), on one vehicle and horizon."""
+    primary: Problem
+    weighted: Problem
+    secondary: Problem
+    name: str
+    settings: LexicographicSettings = field(default_factory=LexicographicSettings)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise ProblemError(f"Lexicographic name {self.name!r}: a C identifier")
+        for role in ("primary", "weighted", "secondary"):
+            if not isinstance(getattr(self, role), Problem):
+                raise ProblemError(f"Lexicographic {role}: a Problem, got "
+                                   f"{type(getattr(self, role)).__name__}")
+        self.settings.validated()
+        check_pair(self.primary, self.weighted, self.secondary, self.settings.weight)
+        if self.name in (self.primary.name, self.weighted.name):
+            raise ProblemError(f"Lexicographic name {self.name!r}: a solver's name")
+
+
+def load_lexicographic_file(path: str | Path) -> Lexicographic:
+    """The `lexicographic` declaration of a problem file."""
+    from ..problem.loader import load_module
+    decl = load_module(path, lambda m: getattr(m, "lexicographic", None))
+    if not isinstance(decl, Lexicographic):
+        raise ProblemError(f"problem file {path}: define `lexicographic = Lexicographic(...)` "
+                           "(objective 1's problem, the weighted one, objective 2's) for the "
+                           "lexicographic controller")
+    return decl
+
+
+@dataclass
 class LexicographicFolder:
     """A generated lexicographic folder: `path`/<first>/, `path`/<second>/, the driver."""
     path: Path
@@ -133,9 +168,7 @@ class LexicographicFolder:
         return LexicographicReference(self)
 
 
-def generate_lexicographic(primary: Problem, weighted: Problem, secondary: Problem,
-                           out: str | Path, name: str | None = None,
-                           settings: LexicographicSettings | None = None,
+def generate_lexicographic(decl: Lexicographic, out: str | Path,
                            force: bool = False) -> LexicographicFolder:
     """Emit the folder: both solvers (the second with `second_iterations` Newton steps), the
     objectives (CasADi), the driver and a CMakeLists that builds them as one library."""
@@ -143,12 +176,9 @@ def generate_lexicographic(primary: Problem, weighted: Problem, secondary: Probl
     from ..emit.casadi_c import casadi_sources, casadi_work_sizes
     from ..emit.folder import check_output_folder, metadata, problem_hash, write_folder
     from ..emit.render import environment, render
-    settings = (settings or LexicographicSettings()).validated()
-    check_pair(primary, weighted, secondary, settings.weight)
+    primary, weighted, secondary = decl.primary, decl.weighted, decl.secondary
+    settings, name = decl.settings, decl.name
     out = Path(out)
-    name = name or f"{primary.name}_lexicographic"
-    if name in (primary.name, weighted.name):
-        raise UsageError(f"lexicographic MPC: the folder's name {name!r} is a solver's")
     check_output_folder(out, force)
     first = build.generate(primary, out / primary.name, force=force)
     second = build.generate(weighted, out / weighted.name, force=force,

@@ -1,0 +1,125 @@
+"""LO-MOMPC as generated C (codegen/solvers/lexicographic.py, examples/falcon_lo_mompc.py):
+the C driver over two generated solvers against its Python reference, J1 <= J1* + epsilon of
+the returned plan at every sample (recomputed here from the plans), the path reached and the
+surge assigned as the exact LO-MOMPC does, the fallback to objective 1's input, the refusals."""
+
+import math
+
+import numpy as np
+import pytest
+
+from codegen.build import cmake_build
+from codegen.check.closed_loop import RunSettings, simulate
+from codegen.check.metrics import max_rel_dev
+from codegen.errors import ProblemError
+from codegen.problem.loader import load_module
+from codegen.solvers.lexicographic import (Lexicographic, LexicographicSettings,
+                                           generate_lexicographic, load_lexicographic,
+                                           objectives_function)
+from codegen.status import BAD_ARGUMENT, DIVERGED, FALLBACK
+from codegen.studies.mompc_figures import figures
+
+from conftest import ROOT, compilers
+
+EXAMPLE = ROOT / "examples" / "falcon_lo_mompc.py"
+
+
+@pytest.fixture(scope="module")
+def module():
+    return load_module(EXAMPLE)
+
+
+@pytest.fixture(scope="module")
+def folder(module, build_root):
+    return generate_lexicographic(module.lexicographic, build_root / "lexicographic" /
+                                  "falcon_lo_mompc", force=True)
+
+
+class Checked:
+    """A lexicographic controller whose every sample is checked from its plans: J1 of the
+    returned plan within epsilon of J1 of objective 1's plan (the objectives evaluated here
+    by CasADi, not by the controller), and the input the first of the returned plan."""
+
+    def __init__(self, ctl, objectives, nu):
+        self.ctl, self.J, self.nu = ctl, objectives, nu
+        self.residual_norm = 0.0
+        self.excess, self.fallback = [], 0
+
+    def _check(self, x, out):
+        u, status = out
+        U, U1 = self.ctl.get_solution(), self.ctl.get_first_solution()
+        J1, J1_star = float(self.J(U, x)[0]), float(self.J(U1, x)[0])
+        epsilon = 0.01 * abs(J1_star) + 0.1
+        self.excess.append((J1 - J1_star - epsilon) / max(abs(J1_star), 1.0))
+        assert np.array_equal(u, U[:self.nu])
+        self.fallback += bool(status & FALLBACK)
+        return u, status
+
+    def init(self, t, x):
+        return self._check(x, self.ctl.init(t, x))
+
+    def update(self, t, x):
+        return self._check(x, self.ctl.update(t, x))
+
+
+def test_generated_lo_mompc_matches_its_reference_holds_the_ordering_and_assigns_the_speed(
+        module, folder, build_root):
+    pr = module.primary
+    settings = RunSettings.from_scenario(pr, pr.scenario("sine"), duration=6.0)
+    J = objectives_function(module.primary, module.secondary)
+    c = Checked(load_lexicographic(folder, build_root), J, pr.nu)
+    run_c = simulate(pr, c, settings)
+    run_py = simulate(pr, folder.controller(), settings)
+    assert max_rel_dev(run_c.x, run_py.x) <= 1e-8 and max_rel_dev(run_c.u, run_py.u) <= 1e-8
+    assert len(c.excess) == run_c.t.size and max(c.excess) <= 1e-12  # the ordering, always
+    assert not np.any(run_c.status & DIVERGED)
+    f = figures(pr, run_c)
+    assert f["reached"] <= 1.5 and f["path_late"] <= 0.05 and f["margin"] > 0
+    late = run_c.t >= 4.0
+    assert abs(np.mean(run_c.x[late, pr.state_names.index("u")]) - 1.0) <= 0.05
+    assert np.min(run_c.x[:, pr.state_names.index("sdot")]) >= -1e-8  # Forward Motion
+    # objective 2 gained over objective 1's plan at most samples (what the order adds)
+    log = c.ctl.log
+    gained = [s.J2 < s.J2_first for s in log]
+    assert sum(gained) >= 0.8 * len(log)
+
+
+def test_with_no_tolerance_objective_1s_input_is_returned(module, folder, build_root):
+    """epsilon = 0: a trial meets J1 <= J1* only where it does not raise J1 above objective
+    1's own plan; at every other sample the fallback returns objective 1's input and plan."""
+    pr = module.primary
+    J = objectives_function(module.primary, module.secondary)
+    ctl = load_lexicographic(folder, build_root)
+    assert ctl.set_tolerance(0.0, 0.0) == 0
+    c = Checked(ctl, J, pr.nu)
+    x = np.array(pr.scenario("sine").x0, dtype=float)
+    c.init(0.0, x)
+    for k in range(1, 6):
+        u, status = c.update(0.1 * k, x)
+        if status & FALLBACK:
+            assert np.array_equal(ctl.get_solution(), ctl.get_first_solution())
+            assert ctl.log[-1].chosen == -1 and ctl.log[-1].J1 == ctl.log[-1].J1_star
+    assert c.fallback >= 1
+    for bad in ((-1.0, 0.0), (0.0, math.nan), (math.inf, 0.1)):
+        assert ctl.set_tolerance(*bad) == BAD_ARGUMENT
+
+
+def test_the_folder_builds_alone_with_every_compiler_under_werror(folder, build_root):
+    P = folder.name.upper()
+    for cc in compilers():
+        cmake_build(folder.path, build_root / "lexicographic" / f"cmake-{cc}",
+                    {"CMAKE_C_COMPILER": cc, f"{P}_WERROR": "ON"}, f"{folder.name} with {cc}")
+
+
+def test_a_malformed_declaration_is_refused_naming_what_differs(module):
+    with pytest.raises(ProblemError, match="no parameter 'lexicographic_weight'"):
+        Lexicographic(module.primary, module.secondary, module.secondary, name="lo")
+    other = module.make_problem(2, "short", horizon=5)
+    with pytest.raises(ProblemError, match="differ in horizon"):
+        Lexicographic(module.primary, module.weighted, other, name="lo")
+    with pytest.raises(ProblemError, match="a solver's name"):
+        Lexicographic(module.primary, module.weighted, module.secondary,
+                      name=module.primary.name)
+    with pytest.raises(Exception, match="trials"):
+        Lexicographic(module.primary, module.weighted, module.secondary, name="lo",
+                      settings=LexicographicSettings(trials=1))
