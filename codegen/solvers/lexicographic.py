@@ -444,3 +444,74 @@ def shared_library(folder: LexicographicFolder, root: Path) -> Path:
 
 def load_lexicographic(folder: LexicographicFolder, root: Path) -> LexicographicBinding:
     return LexicographicBinding(folder, root)
+
+
+REPLAY_MAIN = """/* replay of a recorded closed loop through {p}_init/{p}_update (instruction counts) */
+#include <stdio.h>
+#include "{p}.h"
+static const double times[{K}] = {{ {times} }};
+static const double states[{K}][{P}_NX] = {{ {states} }};
+static {p}_workspace ws;
+int main(void)
+{{
+    double u[{P}_NU], checksum = 0.0;
+    int k, i;
+    {p}_setup(&ws);
+    (void){p}_init(&ws, times[0], states[0], u);
+    for (k = 1; k < {K}; ++k) {{
+        (void){p}_update(&ws, times[k], states[k], u);
+        for (i = 0; i < {P}_NU; ++i) checksum += u[i];
+    }}
+    printf("%.17g %u\\n", checksum, (unsigned)sizeof(ws));
+    return 0;
+}}
+"""
+
+
+def replay_cost(folder: LexicographicFolder, t, x, u, root: Path) -> dict:
+    """The C of the folder (static libraries, -O2 -ffp-contract=off) replaying the states x
+    at the times t of a closed loop: instructions per update inside <p>_update (callgrind;
+    None without valgrind), sizeof the workspace, the .text bytes of the three libraries, and
+    whether the replay returned the loop's inputs u (their sum, to the last digit)."""
+    import re
+    import shutil
+    import subprocess
+    from ..build import cmake_build, run_tool
+    from ..errors import BuildError
+    p, K = folder.name, len(t)
+    work = Path(root) / "lexicographic-replay" / f"{p}-{abs(hash((str(folder.path), K)))}"
+    cmake_build(Path(folder.path), work / "cmake", {
+        "CMAKE_BUILD_TYPE": "", "CMAKE_C_FLAGS": "-O2 -ffp-contract=off",
+        f"{p.upper()}_WERROR": "ON"}, f"{p}: static libraries")
+    libs = [work / "cmake" / f"lib{p}.a",
+            work / "cmake" / folder.first.problem.name / f"lib{folder.first.problem.name}.a",
+            work / "cmake" / folder.second.problem.name / f"lib{folder.second.problem.name}.a"]
+    src = work / "replay.c"
+    src.write_text(REPLAY_MAIN.format(
+        p=p, P=p.upper(), K=K, times=", ".join(repr(float(v)) for v in t),
+        states=", ".join("{" + ", ".join(repr(float(v)) for v in row) + "}" for row in x)))
+    exe = work / "replay"
+    includes = [f"-I{folder.path}", f"-I{folder.path / folder.first.problem.name}",
+                f"-I{folder.path / folder.second.problem.name}"]
+    run_tool(["cc", "-O2", "-ffp-contract=off", "-std=c99", *includes, str(src),
+              *map(str, libs), "-lm", "-o", str(exe)], f"{p}: replay")
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    text = 0
+    for lib in libs:
+        for line in subprocess.run(["size", str(lib)], capture_output=True, text=True,
+                                   check=True).stdout.splitlines()[1:]:
+            text += int(line.split()[0])
+    result = {"workspace_bytes": int(out[1]), "text_bytes": text, "instructions": None,
+              "replay_matches": float(out[0]) == float(sum(float(v) for row in u[1:]
+                                                           for v in row))}
+    if shutil.which("valgrind"):
+        cg = work / "callgrind.out"
+        proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
+                               f"--toggle-collect={p}_update", str(exe)],
+                              capture_output=True, text=True)
+        m = re.search(r"^(?:totals|summary):\s+(\d+)", cg.read_text(), re.M) \
+            if proc.returncode == 0 else None
+        if not m:
+            raise BuildError(f"callgrind on {exe} failed: {proc.stderr.strip()[-300:]}")
+        result["instructions"] = int(m.group(1)) / (K - 1)
+    return result

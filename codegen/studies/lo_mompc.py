@@ -3,14 +3,14 @@ J1* = min J1, then objective 2 under J1 <= J1* + epsilon (5.25)-(5.27); the inpu
 second solve is applied. Both problems are single shooting over the same model (the problem
 files' `primary` and `secondary`), with hard input bounds and the hard constraints of the
 primary problem in both solves. Closed loops run through codegen.check.closed_loop.simulate
-like any controller; `log` keeps, per sample, what the ordering check needs.
-
-Not a generated solver: NO_C_REASON says why."""
+like any controller; `log` keeps, per sample, what the ordering check needs. `lo_report` sets
+the generated LO-MOMPC (codegen/solvers/lexicographic.py) beside it."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,25 +19,26 @@ from ..check.oracle import IPOPT_OPTIONS, hard_constraints
 from ..derive import OcpFunctions
 from ..errors import UsageError
 from ..problem import Problem
-from ..status import DIVERGED, OK
+from ..status import DIVERGED, FALLBACK, OK
 
 # epsilon = 1 % of J1* plus 0.1 (the text leaves epsilon open): with 1 % alone the tolerance
 # vanishes with J1* once on the path and leaves objective 2 no room (docs/lo_mompc.md)
 RELATIVE_TOLERANCE = 0.01
 ABSOLUTE_TOLERANCE = 0.1
 
-NO_C_REASON = (
-    "J1 <= J1* + epsilon couples every stage, so the fixed-iteration solvers can take it only "
-    "as a terminal constraint on a state accumulating J1 (with its measured value as a sample "
-    "value), after a first solver has returned J1*. Prototyped that way with two generated "
-    "C/GMRES solvers (their Python references, which match the C bit for bit) and J1* from the "
-    "first one's plan: the default preset (four Newton steps with the exact Hessian, the "
-    "problem being constrained) reaches the path after about 4 s instead of 0.9 s and trails "
-    "s_r by 4.3 at t = 10 s (exact: 0.01); with the Gauss-Newton Hessian both solvers diverge "
-    "within 2 s. Objective 1 alone, generated without the accumulating state, reaches the path "
-    "after 0.8 s as its exact solution does (and stops there, like it): the state whose "
-    "dynamics carry the stage cost is what the fixed-iteration steps do not handle. Not "
-    "shipped.")
+# What the generated LO-MOMPC (codegen/solvers/lexicographic.py) is not, and why (docs/lo_mompc.md)
+NOT_TAKEN = (
+    "J1 <= J1* + epsilon couples every stage, so no stage-wise Newton step takes it directly. "
+    "Tried before the multiplier search: a terminal constraint on a state accumulating J1 "
+    "(the default preset with four exact-Hessian Newton steps reached the path after about "
+    "4 s and trailed s_r by 4.3 at t = 10 s; with the Gauss-Newton Hessian both solvers "
+    "diverged within 2 s); the SQP step of min J2 s.t. J1 <= J1* + epsilon with the bound "
+    "linearized (a rank-one correction of the Riccati step): at the first solver's plan J1 is "
+    "at its minimum, its gradient vanishes, the linearized bound says nothing and the step "
+    "raises J1 far beyond it (the bound is held by the curvature of J1, which only the weight "
+    "w in the Hessian expresses); one weighted solve per update with w adapted between "
+    "updates: the multiplier of the exact solution jumps by orders of magnitude from sample "
+    "to sample, one trial per update does not follow it.")
 
 
 @dataclass
@@ -141,32 +142,97 @@ def ordering(log: list[Sample]) -> dict:
             "J2_gain_median": float(np.median(gain)), "J2_gain_max": float(np.max(gain))}
 
 
-def lo_report(primary: Problem, secondary: Problem, command: str, img, duration=None,
-              progress=None) -> str:
-    """docs/lo_mompc.md: the exact LO-MOMPC against objective 1 alone (Figure 5.4 in numbers
-    and plots, the ordering check at every sample)."""
-    from ..check.closed_loop import RunSettings, simulate
-    from ..markdown import fmt, preamble, table
-    from .mompc_figures import ON_PATH, TRANSIENT, figures
+class PlanCheck:
+    """A generated lexicographic controller (its C binding or Python reference) whose every
+    sample is judged from its plans, by the objectives the exact controller uses: `log` as
+    LexicographicController's (J1* from the first solver's plan), so `ordering` applies."""
 
+    def __init__(self, ctl, primary: Problem, secondary: Problem,
+                 relative_tolerance: float = RELATIVE_TOLERANCE,
+                 absolute_tolerance: float = ABSOLUTE_TOLERANCE):
+        from ..solvers.lexicographic import objectives_function
+        self.ctl, self.nu = ctl, primary.nu
+        self.objectives = objectives_function(primary, secondary)
+        self.rel, self.abs = relative_tolerance, absolute_tolerance
+        self.residual_norm = 0.0
+        self.log: list[Sample] = []
+        self.first_input_returned = True
+
+    def _check(self, x, out):
+        u, status = out
+        U, U1 = self.ctl.get_solution(), self.ctl.get_first_solution()
+        J1, J2 = (float(v) for v in self.objectives(U, x))
+        J1_star, J2_first = (float(v) for v in self.objectives(U1, x))
+        self.log.append(Sample(J1_star, J1, J2, J2_first,
+                               self.rel * abs(J1_star) + self.abs, not status & DIVERGED))
+        self.first_input_returned &= bool(np.array_equal(u, U[:self.nu]))
+        return u, status
+
+    def init(self, t, x):
+        self.log.clear()
+        return self._check(x, self.ctl.init(t, x))
+
+    def update(self, t, x):
+        return self._check(x, self.ctl.update(t, x))
+
+
+def _lo_row(label, primary, run, check, applies):
+    from ..markdown import fmt
+    from .mompc_figures import figures
+    f = figures(primary, run)
+    sdot = run.x[:, primary.state_names.index("sdot")]
+    o = ordering(check)
+    return [label, f"{f['reached']:g}", fmt(f["path_rms"]), fmt(f["path_late"]),
+            f"{f['surge_mean']:.4f}", fmt(f["surge_dev"]), f"{f['lag']:.2f}",
+            fmt(float(sdot.min())), f"{o['held']}/{o['samples']}" if applies else "J1 = J1*",
+            fmt(o["worst_excess"]) if applies else "",
+            fmt(o["J2_gain_median"]) if applies else "", str(o["failures"])]
+
+
+def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
+              progress=None) -> str:
+    """docs/lo_mompc.md: the exact LO-MOMPC, the generated one (C, against its Python
+    reference) and objective 1 alone (Figure 5.4 in numbers and plots, the ordering check at
+    every sample), and the exact and the generated from perturbed starts."""
+    from ..check.closed_loop import RunSettings, simulate
+    from ..check.metrics import max_rel_dev
+    from ..markdown import fmt, preamble, table
+    from dataclasses import replace
+
+    from ..errors import BuildError
+    from ..solvers.lexicographic import (generate_lexicographic, load_lexicographic,
+                                         replay_cost)
+    from .mompc_figures import ON_PATH, TRANSIENT, figures
+    from .vehicles import perturbed_starts
+
+    primary, secondary, s = decl.primary, decl.secondary, decl.settings
+    folder = generate_lexicographic(decl, Path(root) / "lexicographic" / decl.name, force=True)
+    tick = (lambda k, n: progress(k, n)) if progress else None
     settings = RunSettings.from_scenario(primary, primary.scenario(None), duration=duration)
-    runs, rows, checks = {}, [], {}
-    for apply, label in (("second", "LO-MOMPC (objective 1, then 2)"),
-                         ("first", "objective 1 alone")):
+    exact_label, c_label = "LO-MOMPC exact (IPOPT, objective 1 then 2)", \
+        "LO-MOMPC generated C"
+    runs, rows = {}, []
+    for apply, label in (("second", exact_label), ("first", "objective 1 alone (exact)")):
         ctl = LexicographicController(primary, secondary, apply=apply)
-        run = simulate(primary, ctl, settings,
-                       progress=(lambda k, n: progress(k, n)) if progress else None)
-        runs[label], checks[label] = run, ordering(ctl.log)
-        f = figures(primary, run)
-        sdot = run.x[:, primary.state_names.index("sdot")]
-        o = checks[label]
-        rows.append([label, f"{f['reached']:g}", fmt(f["path_rms"]), fmt(f["path_late"]),
-                     f"{f['surge_mean']:.4f}", fmt(f["surge_dev"]), f"{f['lag']:.2f}",
-                     fmt(float(sdot.min())),
-                     f"{o['held']}/{o['samples']}" if apply == "second" else "J1 = J1*",
-                     fmt(o["worst_excess"]) if apply == "second" else "",
-                     fmt(o["J2_gain_median"]) if apply == "second" else "",
-                     str(o["failures"])])
+        runs[label] = simulate(primary, ctl, settings, progress=tick)
+        rows.append(_lo_row(label, primary, runs[label], ctl.log, apply == "second"))
+    c = PlanCheck(load_lexicographic(folder, root), primary, secondary)
+    runs[c_label] = simulate(primary, c, settings, progress=tick)
+    rows.insert(1, _lo_row(c_label, primary, runs[c_label], c.log, True))
+    ablations = {}
+    for iterations in (4, 12):  # the weighted solver's Newton steps per trial (8 kept)
+        d = replace(decl, settings=replace(s, second_iterations=iterations))
+        f_ab = generate_lexicographic(d, Path(root) / "lexicographic" /
+                                      f"{decl.name}-gn{iterations}", force=True)
+        cab = PlanCheck(load_lexicographic(f_ab, root), primary, secondary)
+        label = f"generated C, {iterations} Newton steps per trial (not kept)"
+        run = simulate(primary, cab, settings, progress=tick)
+        rows.insert(1 + len(ablations) + 1, _lo_row(label, primary, run, cab.log, True))
+        ablations[label] = (f_ab, run)
+    reference = simulate(primary, folder.controller(), settings, progress=tick)
+    c_dev = max(max_rel_dev(runs[c_label].x, reference.x),
+                max_rel_dev(runs[c_label].u, reference.u))
+    fallback = int(np.sum((runs[c_label].status & FALLBACK) != 0))
     lines = preamble(
         f"LO-MOMPC path following: {primary.name} / {secondary.name} (dissertation section "
         "5.5.2)", command,
@@ -177,20 +243,68 @@ def lo_report(primary: Problem, secondary: Problem, command: str, img, duration=
         f"{primary.N}, sample time {primary.sample_time} s, hard input bounds and the hard "
         "Forward Motion constraint sdot >= 0 in both solves; the second starts from the first "
         "solution when its shifted plan violates the bound. `objective 1 alone` applies the "
-        "first solve's input (what the lexicographic order adds). Python closed loops; there "
-        "is no generated C for LO-MOMPC: " + NO_C_REASON)
+        "first solve's input (what the lexicographic order adds). The generated C "
+        f"(`{decl.name}`, codegen/solvers/lexicographic.py): the generated solver of "
+        f"objective 1 ({primary.name}), then {s.trials} updates of the generated solver of "
+        f"objective 2 plus w times objective 1 ({decl.weighted.name}, "
+        f"{s.second_iterations} Newton steps each), one from objective 1's plan, the others "
+        f"a search of the multiplier w (factor {s.step:g} until J1's bound is bracketed, then "
+        "bisection in log w); the input of the trial of least J2 that meets J1 <= J1* + "
+        "epsilon (J1* of the first solver's plan) is applied, else the first solver's "
+        "(FALLBACK). Fixed work per update, no allocation. " + NOT_TAKEN)
     lines += ["## Closed loops (Figure 5.4 in numbers) and the ordering check", ""]
-    lines += table(["controller", "on the path from (s)", "RMS path error (m)",
-                    f"max path error after {TRANSIENT:g} s (m)",
-                    f"mean surge after {TRANSIENT:g} s (m/s)", "max abs(u - 1) after",
-                    "s_r - s at the end", "least sdot", "J1 <= J1* + epsilon held",
-                    "worst (J1 - J1* - epsilon) / max(J1*, 1)",
-                    "objective 2 gained over the first solve (median)", "IPOPT failures"],
-                   rows)
+    head = ["controller", "on the path from (s)", "RMS path error (m)",
+            f"max path error after {TRANSIENT:g} s (m)",
+            f"mean surge after {TRANSIENT:g} s (m/s)", "max abs(u - 1) after",
+            "s_r - s at the end", "least sdot", "J1 <= J1* + epsilon held",
+            "worst (J1 - J1* - epsilon) / max(J1*, 1)",
+            "objective 2 gained over the first solve (median)",
+            "failures (IPOPT; C: DIVERGED samples)"]
+    lines += table(head, rows)
     lines += ["", f"`on the path from`: from when |(X, Y) - p(s)| stays below {ON_PATH} m. "
               "`held`: samples whose applied sequence meets J1 <= J1* + epsilon to 1e-6 "
-              "relative (IPOPT's tolerance). `gained`: (J2(U1) - J2(U2)) / J2(U1), U1 the first "
-              "solve's sequence, U2 the second's.", ""]
+              "relative (IPOPT's tolerance); for the C, J1 and J1* are evaluated here from "
+              "the returned plan and the first solver's plan. `gained`: (J2(U1) - J2(U2)) / "
+              "J2(U1), U1 the first solve's sequence, U2 the applied one.", "",
+              f"The generated C against its Python reference over the closed loop: largest "
+              f"relative deviation of states and inputs {fmt(c_dev)}; the C returned its first "
+              f"solver's input (FALLBACK) at {fallback} of {runs[c_label].t.size} samples.",
+              ""]
+    lines += ["## Cost of the generated C", "",
+              "A replay of each closed loop's states through `<prefix>_update` (x86-64, gcc -O2 "
+              "-ffp-contract=off; instructions by callgrind inside the update, the mean over "
+              "the run; .text of the three static libraries, the straight-line horizon "
+              "functions of the default build).", ""]
+    crows = []
+    for label, (f_c, run) in {c_label: (folder, runs[c_label]), **ablations}.items():
+        cost = replay_cost(f_c, run.t, run.x, run.u, root)
+        if not cost["replay_matches"]:
+            raise BuildError(f"{label}: the replay did not return the closed loop's inputs")
+        crows.append([label, f"{f_c.settings.trials}", f"{f_c.settings.second_iterations}",
+                      "-" if cost["instructions"] is None else f"{cost['instructions']:,.0f}",
+                      f"{cost['workspace_bytes']:,}", f"{cost['text_bytes']:,}"])
+    lines += table(["controller", "trials per update", "Newton steps per trial",
+                    "instructions per update", "workspace bytes", ".text bytes"], crows)
+    lines += [""]
+    if starts:
+        lines += [f"## From perturbed starts (the scenario's x0 plus the states' scales times "
+                  f"uniform [-1, 1], seed 0; sdot >= 0 kept: Forward Motion is hard)", ""]
+        srows = []
+        for k, x0 in enumerate(perturbed_starts(primary, settings.scenario, starts, 0)):
+            x0 = x0.copy()
+            i = primary.state_names.index("sdot")
+            x0[i] = abs(x0[i])
+            st = RunSettings.from_scenario(primary, primary.scenario(None), duration=duration,
+                                           x0=x0)
+            ex = LexicographicController(primary, secondary)
+            rex = simulate(primary, ex, st, progress=tick)
+            cc = PlanCheck(load_lexicographic(folder, root), primary, secondary)
+            rc = simulate(primary, cc, st, progress=tick)
+            for label, run, log in (("exact", rex, ex.log), ("generated C", rc, cc.log)):
+                row = _lo_row(label, primary, run, log, True)
+                srows.append([f"p{k + 1}"] + row[:10] + [row[11]])
+        lines += table(["start"] + head[:10] + [head[11]], srows)
+        lines += [""]
     lines += _lo_plots(primary, runs, img)
     return "\n".join(lines) + "\n"
 
@@ -223,6 +337,6 @@ def _lo_plots(problem: Problem, runs: dict, img) -> list[str]:
     path_rate.set_xlabel("t (s)")
     path_rate.set_ylabel("s_r - s")
     surge.legend(fontsize=7)
-    fig.suptitle("Figure 5.4: path following by LO-MOMPC (exact, IPOPT)")
+    fig.suptitle("Figure 5.4: path following by LO-MOMPC (exact, IPOPT; generated C)")
     save(fig, img / "lo_mompc.png")
     return ["## Figures", "", "![LO-MOMPC](img/lo_mompc.png)", ""]
