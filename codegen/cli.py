@@ -111,10 +111,13 @@ def _solver_args(p: argparse.ArgumentParser, controllers: bool = True) -> None:
                    help="solver settings preset (default: the solver's default; "
                         + _presets_help() + ")")
     if controllers:
-        p.add_argument("--controller", choices=solvers.all_controllers(), default=None,
+        p.add_argument("--controller", choices=solvers.all_controllers() + [LEXICOGRAPHIC],
+                       default=None,
                        help="controller of a family that offers several (" + "; ".join(
                            f"{f.name}: {', '.join(f.controllers)}, default {f.controllers[0]}"
-                           for f in solvers.families() if f.controllers) + ")")
+                           for f in solvers.families() if f.controllers) + "); "
+                           f"{LEXICOGRAPHIC} (build, verify): the problem file's `lexicographic "
+                           "= Lexicographic(...)`, LO-MOMPC by two generated solvers")
     p.add_argument("--settings", default=None, metavar="FILE.json",
                    help="solver settings file (written by `nmpc-codegen tune -o`); --solver "
                         "and --preset given here take precedence (default: the problem "
@@ -452,9 +455,103 @@ def _jsonable(report: dict) -> dict:
 
 
 # ---- commands --------------------------------------------------------------------------------
+LEXICOGRAPHIC = "lexicographic"
+
+
+def _lexicographic(args, command: str, allowed: tuple[str, ...]):
+    """The declaration for --controller lexicographic; options it does not take refused."""
+    from .solvers.lexicographic import load_lexicographic_file
+    for option in ("solver", "preset", "settings", "horizon", "reference_mode", "plant_param",
+                   "disturbance", "float", "split", "oracle", "bounds", "plot"):
+        value = getattr(args, option, None)
+        if option in allowed or value in (None, False, [], "barrier"):
+            continue
+        raise UsageError(f"{command} --controller {LEXICOGRAPHIC}: --"
+                         f"{option.replace('_', '-')} is not taken (the two solvers are built "
+                         "as the problem file's Lexicographic declaration says)")
+    return load_lexicographic_file(args.problem)
+
+
+def _build_lexicographic(args) -> int:
+    from .check.lexicographic import run_c
+    from .check.verify import run_summary
+    from .solvers.lexicographic import generate_lexicographic, replay_cost
+    decl = _lexicographic(args, "build", ("plot",))
+    if args.plot is not None and not args.run:
+        raise UsageError("--plot: applies to the run of --run")
+    _output_file(args.plot, "--plot", PLOT_FORMATS)
+    out = Path(args.output or decl.name)
+    note(f"generating {decl.name} (LO-MOMPC: {decl.primary.name}, {decl.weighted.name}) "
+         f"into {out}/")
+    folder = generate_lexicographic(decl, out, force=args.force)
+    root = _root(args)
+    settings = _settings(decl.primary, args) if args.run else None
+    note("compiling the folder alone with CMake (-Werror)")
+    from .solvers.lexicographic import shared_library
+    shared_library(folder, root)
+    print(f"generated {out}/ (lexicographic: {decl.primary.name} then "
+          f"{decl.settings.trials} trials of {decl.weighted.name}); compiled with -Wall "
+          "-Wextra -Wpedantic -Werror")
+    if args.run:
+        from .check.plot import plot_runs
+        from .studies.mompc_figures import figures
+        traj, order = run_c(folder, settings, root)
+        summary = run_summary(decl.primary, traj)
+        path = figures(decl.primary, traj)
+        print(f"C closed loop, scenario {settings.scenario}, {summary['steps']} samples: on the "
+              f"path from {path['reached']:g} s, RMS path error {path['path_rms']:.4g} m, mean "
+              f"surge after the transient {path['surge_mean']:.4f} m/s, least bound distance "
+              f"{path['margin']:.3g}; status "
+              + ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items() if v))
+        print(f"J1 <= J1* + epsilon held at {order['held']} of {order['samples']} samples; "
+              f"objective 2 gained over objective 1's plan (median) "
+              f"{order['J2_gain_median']:.3g}")
+        cost = replay_cost(folder, traj.t, traj.x, traj.u, root)
+        instr = "-" if cost["instructions"] is None else f"{cost['instructions']:,.0f}"
+        print(f"sizeof({decl.name}_workspace) = {cost['workspace_bytes']} bytes; "
+              f"instructions per update {instr} (callgrind)")
+        plot = Path(args.plot or f"{str(out).rstrip('/')}-{settings.scenario}.png")
+        plot_runs(decl.primary, {"C": traj}, plot, f"{decl.name}: {settings.scenario}")
+        print(f"plot: {plot}")
+    return 0
+
+
+def _verify_lexicographic(args) -> int:
+    from .check.lexicographic import verify
+    decl = _lexicographic(args, "verify", ("oracle", "plot"))
+    note("generating, compiling both solvers and the driver (cached), running the closed loops")
+    report = verify(decl, args.scenario, args.duration, args.x0, args.tolerance, _root(args),
+                    oracle=args.oracle)
+    if args.plot:
+        from .check.plot import plot_runs
+        plot_runs(decl.primary, report["_runs"], args.plot,
+                  f"{decl.name}: {report['scenario']}: " + " vs ".join(report["_runs"]))
+    if args.json:
+        print(json.dumps(_jsonable(report), indent=2))
+    else:
+        o = report["ordering"]
+        print(f"verify {decl.name} (lexicographic) scenario {report['scenario']}, "
+              f"{report['steps']} samples")
+        print(f"  closed loop C against Python: states {report['max_rel_state_dev']:.3g}, "
+              f"inputs {report['max_rel_input_dev']:.3g}")
+        print(f"  J1 <= J1* + epsilon held at {o['held']} of {o['samples']} samples; "
+              f"FALLBACK at {report['fallback_samples']}")
+        path = report["path"]
+        print(f"  on the path from {path['reached']:g} s; mean surge after the transient "
+              f"{path['surge_mean']:.4f}")
+        if args.oracle:
+            ep = report["oracle_path"]
+            print(f"  exact LO-MOMPC: on the path from {ep['reached']:g} s; mean surge "
+                  f"{ep['surge_mean']:.4f}")
+        print("  PASSED" if report["passed"] else "  FAILED: " + "; ".join(report["failures"]))
+    return 0 if report["passed"] else 1
+
+
 def cmd_build(args) -> int:
     from . import build
     from .check.verify import run_c, run_summary
+    if getattr(args, "controller", None) == LEXICOGRAPHIC:
+        return _build_lexicographic(args)
     if args.output is not None and not str(args.output).strip():
         raise UsageError("-o/--output: empty path")
     if args.plot is not None and not args.run:
@@ -555,6 +652,8 @@ def _write_csv(problem, traj, path) -> None:
 def cmd_verify(args) -> int:
     from .check.verify import verify
     _output_file(args.plot, "--plot", PLOT_FORMATS)
+    if args.controller == LEXICOGRAPHIC:
+        return _verify_lexicographic(args)
     if args.bounds != "barrier" and not args.oracle:
         raise UsageError("--bounds applies to the oracle (--oracle)")
     problem = _load(args)

@@ -14,9 +14,9 @@ from codegen.check.metrics import max_rel_dev
 from codegen.errors import ProblemError
 from codegen.problem.loader import load_module
 from codegen.solvers.lexicographic import (Lexicographic, LexicographicSettings,
-                                           generate_lexicographic, load_lexicographic,
-                                           objectives_function)
+                                           generate_lexicographic, load_lexicographic)
 from codegen.status import BAD_ARGUMENT, DIVERGED, FALLBACK
+from codegen.studies.lo_mompc import PlanCheck, ordering
 from codegen.studies.mompc_figures import figures
 
 from conftest import ROOT, compilers
@@ -35,43 +35,17 @@ def folder(module, build_root):
                                   "falcon_lo_mompc", force=True)
 
 
-class Checked:
-    """A lexicographic controller whose every sample is checked from its plans: J1 of the
-    returned plan within epsilon of J1 of objective 1's plan (the objectives evaluated here
-    by CasADi, not by the controller), and the input the first of the returned plan."""
-
-    def __init__(self, ctl, objectives, nu):
-        self.ctl, self.J, self.nu = ctl, objectives, nu
-        self.residual_norm = 0.0
-        self.excess, self.fallback = [], 0
-
-    def _check(self, x, out):
-        u, status = out
-        U, U1 = self.ctl.get_solution(), self.ctl.get_first_solution()
-        J1, J1_star = float(self.J(U, x)[0]), float(self.J(U1, x)[0])
-        epsilon = 0.01 * abs(J1_star) + 0.1
-        self.excess.append((J1 - J1_star - epsilon) / max(abs(J1_star), 1.0))
-        assert np.array_equal(u, U[:self.nu])
-        self.fallback += bool(status & FALLBACK)
-        return u, status
-
-    def init(self, t, x):
-        return self._check(x, self.ctl.init(t, x))
-
-    def update(self, t, x):
-        return self._check(x, self.ctl.update(t, x))
-
-
 def test_generated_lo_mompc_matches_its_reference_holds_the_ordering_and_assigns_the_speed(
         module, folder, build_root):
     pr = module.primary
     settings = RunSettings.from_scenario(pr, pr.scenario("sine"), duration=6.0)
-    J = objectives_function(module.primary, module.secondary)
-    c = Checked(load_lexicographic(folder, build_root), J, pr.nu)
+    c = PlanCheck(load_lexicographic(folder, build_root), module.primary, module.secondary)
     run_c = simulate(pr, c, settings)
     run_py = simulate(pr, folder.controller(), settings)
     assert max_rel_dev(run_c.x, run_py.x) <= 1e-8 and max_rel_dev(run_c.u, run_py.u) <= 1e-8
-    assert len(c.excess) == run_c.t.size and max(c.excess) <= 1e-12  # the ordering, always
+    order = ordering(c.log)  # J1 and J1* from the plans, by the exact controller's objectives
+    assert order["held"] == order["samples"] == run_c.t.size
+    assert order["worst_excess"] <= 1e-12 and c.first_input_returned
     assert not np.any(run_c.status & DIVERGED)
     f = figures(pr, run_c)
     assert f["reached"] <= 1.5 and f["path_late"] <= 0.05 and f["margin"] > 0
@@ -88,18 +62,19 @@ def test_with_no_tolerance_objective_1s_input_is_returned(module, folder, build_
     """epsilon = 0: a trial meets J1 <= J1* only where it does not raise J1 above objective
     1's own plan; at every other sample the fallback returns objective 1's input and plan."""
     pr = module.primary
-    J = objectives_function(module.primary, module.secondary)
     ctl = load_lexicographic(folder, build_root)
     assert ctl.set_tolerance(0.0, 0.0) == 0
-    c = Checked(ctl, J, pr.nu)
+    c = PlanCheck(ctl, module.primary, module.secondary, 0.0, 0.0)
     x = np.array(pr.scenario("sine").x0, dtype=float)
-    c.init(0.0, x)
-    for k in range(1, 6):
-        u, status = c.update(0.1 * k, x)
+    fallback = 0
+    for k in range(6):
+        u, status = c.update(0.1 * k, x) if k else c.init(0.0, x)
         if status & FALLBACK:
+            fallback += 1
             assert np.array_equal(ctl.get_solution(), ctl.get_first_solution())
             assert ctl.log[-1].chosen == -1 and ctl.log[-1].J1 == ctl.log[-1].J1_star
-    assert c.fallback >= 1
+    assert fallback >= 1 and c.first_input_returned
+    assert ordering(c.log)["held"] == 6
     for bad in ((-1.0, 0.0), (0.0, math.nan), (math.inf, 0.1)):
         assert ctl.set_tolerance(*bad) == BAD_ARGUMENT
 
@@ -123,3 +98,21 @@ def test_a_malformed_declaration_is_refused_naming_what_differs(module):
     with pytest.raises(Exception, match="trials"):
         Lexicographic(module.primary, module.weighted, module.secondary, name="lo",
                       settings=LexicographicSettings(trials=1))
+
+
+def test_verify_and_build_take_the_declaration_from_the_problem_file(build_root, tmp_path):
+    import json
+
+    from conftest import cli
+    proc = cli("verify", EXAMPLE, "--controller", "lexicographic", "--duration", "2",
+               "--json", build_root=build_root)
+    report = json.loads(proc.stdout)
+    assert report["passed"] and report["controller"] == "lexicographic"
+    assert report["ordering"]["held"] == report["ordering"]["samples"] == 21
+    assert max(report["max_rel_state_dev"], report["max_rel_input_dev"]) <= 1e-8
+    bad = cli("build", EXAMPLE, "--controller", "lexicographic", "--preset", "robust",
+              "-o", tmp_path / "lo", build_root=build_root, check=False)
+    assert bad.returncode != 0 and "--preset is not taken" in bad.stderr
+    bad = cli("verify", ROOT / "examples" / "falcon_cgmres.py", "--controller",
+              "lexicographic", build_root=build_root, check=False)
+    assert bad.returncode != 0 and "define `lexicographic = Lexicographic(...)`" in bad.stderr

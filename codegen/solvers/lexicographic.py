@@ -163,6 +163,7 @@ class LexicographicFolder:
     second: object     # build.Generated of objective 2 plus w times objective 1
     objectives: ca.Function
     settings: LexicographicSettings = field(default_factory=LexicographicSettings)
+    secondary: Problem | None = None   # objective 2's problem (J2)
 
     def controller(self) -> "LexicographicReference":
         return LexicographicReference(self)
@@ -213,7 +214,7 @@ def generate_lexicographic(decl: Lexicographic, out: str | Path,
         {"states": list(primary.state_names), "inputs": list(primary.input_names),
          "N": int(primary.N), "sample_time": float(primary.sample_time)})
     write_folder(out, files, force=True)
-    return LexicographicFolder(out, name, first, second, fn, settings)
+    return LexicographicFolder(out, name, first, second, fn, settings, secondary)
 
 
 def _hash_of(folder: Path) -> str:
