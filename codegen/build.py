@@ -8,12 +8,12 @@ import json
 import os
 import shutil
 import subprocess
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from . import emit, solvers
 from .derive import OcpFunctions
-from .errors import BuildError, UsageError
+from .errors import BuildError, ProblemError, UsageError
 from .paths import exclusive
 from .problem import Problem, Scenario
 from .problem.validation import check_precision, validate
@@ -188,3 +188,57 @@ def shared_library(folder: Path, single_precision: bool, root: Path) -> Path:
                 raise UsageError(f"building {folder} for Python: lib{prefix}.so not produced")
             os.replace(built, lib)
     return lib
+
+
+def generate_lexicographic(decl, out: str | Path, force: bool = False):
+    """A lexicographic controller's folder (codegen/solvers/lexicographic.py): both solver
+    folders (the weighted one with `second_iterations` Newton steps), the objectives (CasADi),
+    the driver (templates/lexicographic) and a CMakeLists that builds them as one library."""
+    from . import __version__
+    from .emit.casadi_c import casadi_sources, casadi_work_sizes
+    from .emit.folder import check_output_folder, metadata, problem_hash, write_folder
+    from .emit.render import environment, render
+    from .paths import template_root
+    from .solvers.lexicographic import LexicographicFolder, objectives_function
+    primary, weighted, secondary = decl.primary, decl.weighted, decl.secondary
+    settings, name = decl.settings, decl.name
+    out = Path(out)
+    check_output_folder(out, force)
+    first = generate(primary, out / primary.name, force=force)
+    second = generate(weighted, out / weighted.name, force=force,
+                            gn_iterations=settings.second_iterations)
+    for g in (first, second):
+        if getattr(g.options, "step", None) != "gauss_newton":
+            raise ProblemError(f"lexicographic MPC: {g.problem.name} builds a "
+                               f"{g.solver_name} solver without the gauss_newton step (its "
+                               "updates must take a plan set between them)")
+    pd = first.options.formulation == "primal_dual"
+    if (second.options.formulation == "primal_dual") != pd:
+        raise ProblemError(f"lexicographic MPC: {primary.name} and {weighted.name} build "
+                           "different input-bound formulations")
+    fn = objectives_function(primary, secondary, name)
+    files = casadi_sources([fn], name, f"{name}_objectives")
+    ctx = {"p": name, "P": name.upper(), "a": primary.name, "A": primary.name.upper(),
+           "b": weighted.name, "B": weighted.name.upper(), "pd": pd, "version": __version__,
+           "casadi": casadi_work_sizes([fn]), "single_precision": False,
+           **{k: v for k, v in asdict(settings).items() if k != "second_iterations"}}
+    digest = problem_hash({"objectives": files, "context": {k: str(v) for k, v in ctx.items()},
+                           "first": _lexicographic_hash(out / primary.name),
+                           "second": _lexicographic_hash(out / weighted.name)})
+    ctx["problem_hash"] = digest
+    env = environment(template_root() / "lexicographic")
+    files[f"{name}_config.h"] = render(env, "config.h.j2", ctx)
+    files[f"{name}.h"] = render(env, "lexicographic.h.j2", ctx)
+    files[f"{name}.c"] = render(env, "lexicographic.c.j2", ctx)
+    files["CMakeLists.txt"] = render(env, "CMakeLists.txt.j2", ctx)
+    files["metadata.json"] = metadata(
+        "lexicographic", name, digest, {**asdict(settings), "first": primary.name,
+                                        "second": weighted.name}, list(files),
+        {"states": list(primary.state_names), "inputs": list(primary.input_names),
+         "N": int(primary.N), "sample_time": float(primary.sample_time)})
+    write_folder(out, files, force=True)
+    return LexicographicFolder(out, name, first, second, fn, settings, secondary)
+
+
+def _lexicographic_hash(folder: Path) -> str:
+    return json.loads((folder / "metadata.json").read_text())["problem_hash"]

@@ -473,9 +473,10 @@ def _lexicographic(args, command: str, allowed: tuple[str, ...]):
 
 
 def _build_lexicographic(args) -> int:
-    from .check.lexicographic import run_c
+    from .build import generate_lexicographic
+    from .check.lexicographic import shared_library
     from .check.verify import run_summary
-    from .solvers.lexicographic import generate_lexicographic, replay_cost
+    from .studies.lo_mompc import replay_cost, run_c
     decl = _lexicographic(args, "build", ("plot",))
     if args.plot is not None and not args.run:
         raise UsageError("--plot: applies to the run of --run")
@@ -487,7 +488,6 @@ def _build_lexicographic(args) -> int:
     root = _root(args)
     settings = _settings(decl.primary, args) if args.run else None
     note("compiling the folder alone with CMake (-Werror)")
-    from .solvers.lexicographic import shared_library
     shared_library(folder, root)
     print(f"generated {out}/ (lexicographic: {decl.primary.name} then "
           f"{decl.settings.trials} trials of {decl.weighted.name}); compiled with -Wall "
@@ -517,10 +517,10 @@ def _build_lexicographic(args) -> int:
 
 
 def _verify_lexicographic(args) -> int:
-    from .check.lexicographic import verify
+    from .studies.lo_mompc import verify_lexicographic
     decl = _lexicographic(args, "verify", ("oracle", "plot"))
     note("generating, compiling both solvers and the driver (cached), running the closed loops")
-    report = verify(decl, args.scenario, args.duration, args.x0, args.tolerance, _root(args),
+    report = verify_lexicographic(decl, args.scenario, args.duration, args.x0, args.tolerance, _root(args),
                     oracle=args.oracle)
     if args.plot:
         from .check.plot import plot_runs

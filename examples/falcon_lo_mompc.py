@@ -13,14 +13,18 @@ Table 2.1, the path dynamics as the double integrator (5.49) z = [s, sdot] with 
   rule rather than transcribed).
 - `secondary` (objective 2, Speed Assignment, (5.16b)/(5.16d)): xi against xi_t at s_r.
 
-Forward Motion sdot >= 0 is a hard state constraint of both. Parameters of 5.5.2 (Q1 has an
-entry for the zero last component of xi~, which weighs nothing; P1 has 6).
+Forward Motion sdot >= 0 is a hard state constraint of both (its barrier weight
+FORWARD_MOTION_BARRIER for the generated solvers). `weighted` (objective 3) is objective 2 plus
+the parameter lexicographic_weight times objective 1, normalized by 1 + that weight: the second
+solver of the generated LO-MOMPC (`lexicographic`, codegen/solvers/lexicographic.py).
+Parameters of 5.5.2 (Q1 has an entry for the zero last component of xi~, which weighs
+nothing; P1 has 6).
 Choices the text leaves open (docs/lo_mompc.md): R1's 4th entry weighs a_s (w~ = (tau~, 0)
 would leave a_s without curvature in J1: any path acceleration optimal); a_s in [-2, 2] 1/s^2; Fr limited to 500 Nm
 like Fu and Fv; the terminal constraint xi~_N = 0 is left out (from x0 no input sequence
 reaches the manifold within the 1 s horizon: the 0.35 m to the path and the turn take longer
 at 500 N), P1 weighs the terminal error instead; the tolerance epsilon of (5.27) is 1 % of
-J1* (codegen/studies/lo_mompc.py).
+J1* plus 0.1 (codegen/studies/lo_mompc.py).
 """
 
 import casadi as ca
@@ -35,6 +39,10 @@ Q2 = [1e4, 1e4, 1e2, 1e3, 1e-3, 1e-3, 1e3]
 P1 = [100.0, 100.0, 100.0, 1e-3, 1e-3, 1e-3]
 P2 = [100.0, 100.0, 10.0, 100.0, 1e-3, 1e-3, 1e2]
 R = [1e-3, 1e-3, 1e-3, 1e-3]
+# the relaxed barrier's weight of Forward Motion (in J1's units): with the default 1e-2 its
+# pull is below objective 1's from a start near sdot = 0 with s ahead of the vehicle, and the
+# generated solvers brake s through the bound (docs/lo_mompc.md: perturbed start p3)
+FORWARD_MOTION_BARRIER = 10.0
 
 
 def sine_path(s):
@@ -89,7 +97,7 @@ def make_problem(objective: int, name: str | None = None, horizon: int = 10):
         stage, terminal = (objective_1 if objective == 1 else objective_2)()
     ocp.set_stage_cost(stage)
     ocp.set_terminal_cost(terminal)
-    ocp.constrain(sdot, lower=0.0, name="forward_motion")
+    ocp.constrain(sdot, lower=0.0, name="forward_motion", barrier=FORWARD_MOTION_BARRIER)
     ocp.add_scenario(Scenario("sine", lambda t: [], x0=X0, duration=30.0,
                               description="p(s) = (s, sin s) from x0 = [0.5, 0, ...], s(0) = 0"))
     return ocp

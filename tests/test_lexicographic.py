@@ -13,8 +13,9 @@ from codegen.check.closed_loop import RunSettings, simulate
 from codegen.check.metrics import max_rel_dev
 from codegen.errors import ProblemError
 from codegen.problem.loader import load_module
-from codegen.solvers.lexicographic import (Lexicographic, LexicographicSettings,
-                                           generate_lexicographic, load_lexicographic)
+from codegen.build import generate_lexicographic
+from codegen.check.lexicographic import load_lexicographic
+from codegen.solvers.lexicographic import Lexicographic, LexicographicSettings
 from codegen.status import BAD_ARGUMENT, DIVERGED, FALLBACK
 from codegen.studies.lo_mompc import PlanCheck, ordering
 from codegen.studies.mompc_figures import figures

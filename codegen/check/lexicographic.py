@@ -1,76 +1,107 @@
-"""`build` and `verify` of a lexicographic controller (`--controller lexicographic`): the
-problem file's `Lexicographic` declaration generated (codegen/solvers/lexicographic.py), its
-C closed loop against its Python reference, the ordering J1 <= J1* + epsilon checked at every
-sample from the plans, and with `oracle` the exact LO-MOMPC (IPOPT) of the same scenario."""
+"""The generated C of a lexicographic controller (codegen.build.generate_lexicographic) as a
+Python object: the folder built as one shared library (-O2 -ffp-contract=off, -Werror) and
+called through ctypes with the calls of its Python reference (LexicographicReference)."""
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
 from pathlib import Path
 
 import numpy as np
 
-from ..solvers.lexicographic import (Lexicographic, LexicographicFolder,
-                                     generate_lexicographic, load_lexicographic)
-from ..status import DIVERGED, FALLBACK
-from .closed_loop import RunSettings, simulate
-from .metrics import max_rel_dev
-from .verify import run_summary
+from ..build import cmake_build
+from ..errors import UsageError
+from ..paths import exclusive
+from ..solvers.lexicographic import REFUSED, LexicographicFolder, Sample
 
 
-def folder_for(decl: Lexicographic, root: Path) -> LexicographicFolder:
-    return generate_lexicographic(decl, Path(root) / "lexicographic" / decl.name, force=True)
+class LexicographicBinding:
+    """The generated C (double) through ctypes: the same calls as LexicographicReference."""
+
+    NSAMPLE = 7
+
+    def __init__(self, folder: LexicographicFolder, root: Path):
+        self.folder = folder
+        lib = shared_library(folder, Path(root))
+        self.lib = ctypes.CDLL(str(lib))
+        p = folder.name
+        pr = folder.first.problem
+        self.nx, self.nu, self.n = pr.nx, pr.nu, pr.N * pr.nu
+        D, V = ctypes.c_double, ctypes.c_void_p
+        arr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+        self._f = {}
+        for fn, res, args in (("workspace_bytes", ctypes.c_size_t, []),
+                              ("setup", None, [V]),
+                              ("init", ctypes.c_uint, [V, D, arr, arr]),
+                              ("update", ctypes.c_uint, [V, D, arr, arr]),
+                              ("set_tolerance", ctypes.c_uint, [V, D, D]),
+                              ("last_sample", None, [V, arr]),
+                              ("get_solution", None, [V, arr]),
+                              ("get_first_solution", None, [V, arr])):
+            f = getattr(self.lib, f"{p}_{fn}")
+            f.restype, f.argtypes = res, args
+            self._f[fn] = f
+        self.ws = ctypes.create_string_buffer(int(self._f["workspace_bytes"]()))
+        self._f["setup"](self.ws)
+        self.residual_norm = 0.0
+        self.log: list[Sample] = []
+
+    def _call(self, fn, t, x):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (self.nx,):
+            raise ValueError(f"x: expected shape ({self.nx},), got {x.shape}")
+        u = np.zeros(self.nu)
+        status = int(self._f[fn](self.ws, float(t), x, u))
+        if not status & REFUSED:
+            s = np.zeros(self.NSAMPLE)
+            self._f["last_sample"](self.ws, s)
+            self.log.append(Sample(*[float(v) for v in s[:6]], int(s[6])))
+        return u, status
+
+    def init(self, t, x):
+        self.log.clear()
+        return self._call("init", t, x)
+
+    def update(self, t, x):
+        return self._call("update", t, x)
+
+    def set_tolerance(self, relative, absolute) -> int:
+        return int(self._f["set_tolerance"](self.ws, float(relative), float(absolute)))
+
+    def get_solution(self) -> np.ndarray:
+        U = np.zeros(self.n)
+        self._f["get_solution"](self.ws, U)
+        return U
+
+    def get_first_solution(self) -> np.ndarray:
+        U = np.zeros(self.n)
+        self._f["get_first_solution"](self.ws, U)
+        return U
 
 
-def run_c(folder: LexicographicFolder, settings: RunSettings, root: Path):
-    """The C closed loop (through the binding), wrapped to judge every sample from its plans:
-    (trajectory, the ordering figures)."""
-    from ..studies.lo_mompc import PlanCheck, ordering
-    decl_primary, secondary = folder.first.problem, folder.secondary
-    ctl = PlanCheck(load_lexicographic(folder, root), decl_primary, secondary,
-                    folder.settings.relative_tolerance, folder.settings.absolute_tolerance)
-    traj = simulate(decl_primary, ctl, settings)
-    order = ordering(ctl.log)
-    order["returned_the_plans_first_input"] = ctl.first_input_returned
-    return traj, order
+def shared_library(folder: LexicographicFolder, root: Path) -> Path:
+    """Build the folder's C as one shared library (-O2 -ffp-contract=off, -Werror), cached
+    by the digest of every source of the folder and its two solver folders."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(folder.path).rglob("*")):
+        if path.is_file() and path.suffix in (".c", ".h", ".txt"):
+            digest.update(str(path.relative_to(folder.path)).encode() + b"\0"
+                          + path.read_bytes())
+    build = Path(root) / "binding" / f"{folder.name}-{digest.hexdigest()[:12]}"
+    lib = build / f"lib{folder.name}.so"
+    with exclusive(build):
+        if not lib.exists():
+            P = folder.name.upper()
+            cmake_build(Path(folder.path), build / "cmake", {
+                f"{P}_SHARED": "ON", f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
+                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder.path} for Python")
+            built = build / "cmake" / f"lib{folder.name}.so"
+            if not built.exists():
+                raise UsageError(f"building {folder.path}: lib{folder.name}.so not produced")
+            built.replace(lib)
+    return lib
 
 
-def verify(decl: Lexicographic, scenario: str | None, duration, x0, tolerance: float,
-           root: Path, oracle: bool = False) -> dict:
-    from ..studies.lo_mompc import LexicographicController, ordering
-    from ..studies.mompc_figures import figures
-    primary = decl.primary
-    folder = folder_for(decl, root)
-    settings = RunSettings.from_scenario(primary, primary.scenario(scenario), duration, x0)
-    c, order = run_c(folder, settings, root)
-    py = simulate(primary, folder.controller(), settings)
-    dx, du = max_rel_dev(c.x, py.x), max_rel_dev(c.u, py.u)
-    summary = {k: v for k, v in run_summary(primary, c).items()
-               if k not in ("max_residual", "final_residual")}  # the driver has no residual
-    report = {"problem": decl.name, "controller": "lexicographic",
-              "solvers": [primary.name, decl.weighted.name], "scenario": settings.scenario,
-              "horizon": primary.N, "steps": int(c.t.size - 1), **summary,
-              "max_rel_state_dev": dx, "max_rel_input_dev": du,
-              "ordering": order, "fallback_samples": int(np.sum((c.status & FALLBACK) != 0)),
-              "path": figures(primary, c), "_runs": {"C": c, "Python": py}}
-    failures = []
-    if max(dx, du) > tolerance:
-        failures.append(f"C and Python differ by {max(dx, du):.3g} > {tolerance:g}")
-    if order["held"] != order["samples"]:
-        failures.append(f"J1 <= J1* + epsilon held at {order['held']} of {order['samples']} "
-                        "samples")
-    if not order["returned_the_plans_first_input"]:
-        failures.append("an input is not the first of the returned plan")
-    if np.any((c.status & DIVERGED) != 0):
-        failures.append("DIVERGED samples")
-    if oracle:
-        ex = LexicographicController(primary, decl.secondary,
-                                     decl.settings.relative_tolerance,
-                                     decl.settings.absolute_tolerance)
-        exact = simulate(primary, ex, settings)
-        report["oracle_path"] = figures(primary, exact)
-        report["oracle_ordering"] = ordering(ex.log)
-        report["oracle_mse"] = run_summary(primary, exact)["mse"]
-        report["_runs"]["exact"] = exact
-    report["failures"] = failures
-    report["passed"] = not failures
-    return report
+def load_lexicographic(folder: LexicographicFolder, root: Path) -> LexicographicBinding:
+    return LexicographicBinding(folder, root)

@@ -17,25 +17,21 @@ generated solver of that weighted problem (w one of its parameters): every updat
 
 So the returned plan meets the bound at every update by construction, with fixed work (one
 update of the first solver, `trials` of the second, `trials + 1` evaluations of the
-objectives). The generated folder holds both solver folders, the objectives by CasADi and the
-driver (templates/lexicographic); `LexicographicReference` is the same algorithm over the two
-solvers' Python references, and `load_lexicographic` binds the C for the closed-loop checks."""
+objectives). The generated folder (codegen.build.generate_lexicographic) holds both solver
+folders, the objectives by CasADi and the driver (templates/lexicographic);
+`LexicographicReference` is the same algorithm over the two solvers' Python references, and
+codegen.check.lexicographic binds the C for the closed-loop checks."""
 
 from __future__ import annotations
 
-import ctypes
-import hashlib
-import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from .. import __version__
 from ..errors import ProblemError, UsageError
-from ..paths import exclusive, template_root
 from ..problem import Problem
 from ..status import (BAD_ARGUMENT, BAD_TIME, DIVERGED, FALLBACK, NO_REFERENCE,
                       NONFINITE_INPUT, NOT_INITIALIZED, OK)
@@ -167,58 +163,6 @@ class LexicographicFolder:
 
     def controller(self) -> "LexicographicReference":
         return LexicographicReference(self)
-
-
-def generate_lexicographic(decl: Lexicographic, out: str | Path,
-                           force: bool = False) -> LexicographicFolder:
-    """Emit the folder: both solvers (the second with `second_iterations` Newton steps), the
-    objectives (CasADi), the driver and a CMakeLists that builds them as one library."""
-    from .. import build
-    from ..emit.casadi_c import casadi_sources, casadi_work_sizes
-    from ..emit.folder import check_output_folder, metadata, problem_hash, write_folder
-    from ..emit.render import environment, render
-    primary, weighted, secondary = decl.primary, decl.weighted, decl.secondary
-    settings, name = decl.settings, decl.name
-    out = Path(out)
-    check_output_folder(out, force)
-    first = build.generate(primary, out / primary.name, force=force)
-    second = build.generate(weighted, out / weighted.name, force=force,
-                            gn_iterations=settings.second_iterations)
-    for g in (first, second):
-        if getattr(g.options, "step", None) != "gauss_newton":
-            raise ProblemError(f"lexicographic MPC: {g.problem.name} builds a "
-                               f"{g.solver_name} solver without the gauss_newton step (its "
-                               "updates must take a plan set between them)")
-    pd = first.options.formulation == "primal_dual"
-    if (second.options.formulation == "primal_dual") != pd:
-        raise ProblemError(f"lexicographic MPC: {primary.name} and {weighted.name} build "
-                           "different input-bound formulations")
-    fn = objectives_function(primary, secondary, name)
-    files = casadi_sources([fn], name, f"{name}_objectives")
-    ctx = {"p": name, "P": name.upper(), "a": primary.name, "A": primary.name.upper(),
-           "b": weighted.name, "B": weighted.name.upper(), "pd": pd, "version": __version__,
-           "casadi": casadi_work_sizes([fn]), "single_precision": False,
-           **{k: v for k, v in asdict(settings).items() if k != "second_iterations"}}
-    digest = problem_hash({"objectives": files, "context": {k: str(v) for k, v in ctx.items()},
-                           "first": _hash_of(out / primary.name),
-                           "second": _hash_of(out / weighted.name)})
-    ctx["problem_hash"] = digest
-    env = environment(template_root() / "lexicographic")
-    files[f"{name}_config.h"] = render(env, "config.h.j2", ctx)
-    files[f"{name}.h"] = render(env, "lexicographic.h.j2", ctx)
-    files[f"{name}.c"] = render(env, "lexicographic.c.j2", ctx)
-    files["CMakeLists.txt"] = render(env, "CMakeLists.txt.j2", ctx)
-    files["metadata.json"] = metadata(
-        "lexicographic", name, digest, {**asdict(settings), "first": primary.name,
-                                        "second": weighted.name}, list(files),
-        {"states": list(primary.state_names), "inputs": list(primary.input_names),
-         "N": int(primary.N), "sample_time": float(primary.sample_time)})
-    write_folder(out, files, force=True)
-    return LexicographicFolder(out, name, first, second, fn, settings, secondary)
-
-
-def _hash_of(folder: Path) -> str:
-    return json.loads((folder / "metadata.json").read_text())["problem_hash"]
 
 
 @dataclass
@@ -353,166 +297,3 @@ class LexicographicReference:
 
     def get_first_solution(self) -> np.ndarray:
         return self.U_first.copy()
-
-
-class LexicographicBinding:
-    """The generated C (double) through ctypes: the same calls as LexicographicReference."""
-
-    NSAMPLE = 7
-
-    def __init__(self, folder: LexicographicFolder, root: Path):
-        self.folder = folder
-        lib = shared_library(folder, Path(root))
-        self.lib = ctypes.CDLL(str(lib))
-        p = folder.name
-        pr = folder.first.problem
-        self.nx, self.nu, self.n = pr.nx, pr.nu, pr.N * pr.nu
-        D, V = ctypes.c_double, ctypes.c_void_p
-        arr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-        self._f = {}
-        for fn, res, args in (("workspace_bytes", ctypes.c_size_t, []),
-                              ("setup", None, [V]),
-                              ("init", ctypes.c_uint, [V, D, arr, arr]),
-                              ("update", ctypes.c_uint, [V, D, arr, arr]),
-                              ("set_tolerance", ctypes.c_uint, [V, D, D]),
-                              ("last_sample", None, [V, arr]),
-                              ("get_solution", None, [V, arr]),
-                              ("get_first_solution", None, [V, arr])):
-            f = getattr(self.lib, f"{p}_{fn}")
-            f.restype, f.argtypes = res, args
-            self._f[fn] = f
-        self.ws = ctypes.create_string_buffer(int(self._f["workspace_bytes"]()))
-        self._f["setup"](self.ws)
-        self.residual_norm = 0.0
-        self.log: list[Sample] = []
-
-    def _call(self, fn, t, x):
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        if x.shape != (self.nx,):
-            raise ValueError(f"x: expected shape ({self.nx},), got {x.shape}")
-        u = np.zeros(self.nu)
-        status = int(self._f[fn](self.ws, float(t), x, u))
-        if not status & REFUSED:
-            s = np.zeros(self.NSAMPLE)
-            self._f["last_sample"](self.ws, s)
-            self.log.append(Sample(*[float(v) for v in s[:6]], int(s[6])))
-        return u, status
-
-    def init(self, t, x):
-        self.log.clear()
-        return self._call("init", t, x)
-
-    def update(self, t, x):
-        return self._call("update", t, x)
-
-    def set_tolerance(self, relative, absolute) -> int:
-        return int(self._f["set_tolerance"](self.ws, float(relative), float(absolute)))
-
-    def get_solution(self) -> np.ndarray:
-        U = np.zeros(self.n)
-        self._f["get_solution"](self.ws, U)
-        return U
-
-    def get_first_solution(self) -> np.ndarray:
-        U = np.zeros(self.n)
-        self._f["get_first_solution"](self.ws, U)
-        return U
-
-
-def shared_library(folder: LexicographicFolder, root: Path) -> Path:
-    """Build the folder's C as one shared library (-O2 -ffp-contract=off, -Werror), cached
-    by the digest of every source of the folder and its two solver folders."""
-    from ..build import cmake_build
-    digest = hashlib.sha256()
-    for path in sorted(Path(folder.path).rglob("*")):
-        if path.is_file() and path.suffix in (".c", ".h", ".txt"):
-            digest.update(str(path.relative_to(folder.path)).encode() + b"\0"
-                          + path.read_bytes())
-    build = Path(root) / "binding" / f"{folder.name}-{digest.hexdigest()[:12]}"
-    lib = build / f"lib{folder.name}.so"
-    with exclusive(build):
-        if not lib.exists():
-            P = folder.name.upper()
-            cmake_build(Path(folder.path), build / "cmake", {
-                f"{P}_SHARED": "ON", f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
-                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder.path} for Python")
-            built = build / "cmake" / f"lib{folder.name}.so"
-            if not built.exists():
-                raise UsageError(f"building {folder.path}: lib{folder.name}.so not produced")
-            built.replace(lib)
-    return lib
-
-
-def load_lexicographic(folder: LexicographicFolder, root: Path) -> LexicographicBinding:
-    return LexicographicBinding(folder, root)
-
-
-REPLAY_MAIN = """/* replay of a recorded closed loop through {p}_init/{p}_update (instruction counts) */
-#include <stdio.h>
-#include "{p}.h"
-static const double times[{K}] = {{ {times} }};
-static const double states[{K}][{P}_NX] = {{ {states} }};
-static {p}_workspace ws;
-int main(void)
-{{
-    double u[{P}_NU], checksum = 0.0;
-    int k, i;
-    {p}_setup(&ws);
-    (void){p}_init(&ws, times[0], states[0], u);
-    for (k = 1; k < {K}; ++k) {{
-        (void){p}_update(&ws, times[k], states[k], u);
-        for (i = 0; i < {P}_NU; ++i) checksum += u[i];
-    }}
-    printf("%.17g %u\\n", checksum, (unsigned)sizeof(ws));
-    return 0;
-}}
-"""
-
-
-def replay_cost(folder: LexicographicFolder, t, x, u, root: Path) -> dict:
-    """The C of the folder (static libraries, -O2 -ffp-contract=off) replaying the states x
-    at the times t of a closed loop: instructions per update inside <p>_update (callgrind;
-    None without valgrind), sizeof the workspace, the .text bytes of the three libraries, and
-    whether the replay returned the loop's inputs u (their sum, to the last digit)."""
-    import re
-    import shutil
-    import subprocess
-    from ..build import cmake_build, run_tool
-    from ..errors import BuildError
-    p, K = folder.name, len(t)
-    work = Path(root) / "lexicographic-replay" / f"{p}-{abs(hash((str(folder.path), K)))}"
-    cmake_build(Path(folder.path), work / "cmake", {
-        "CMAKE_BUILD_TYPE": "", "CMAKE_C_FLAGS": "-O2 -ffp-contract=off",
-        f"{p.upper()}_WERROR": "ON"}, f"{p}: static libraries")
-    libs = [work / "cmake" / f"lib{p}.a",
-            work / "cmake" / folder.first.problem.name / f"lib{folder.first.problem.name}.a",
-            work / "cmake" / folder.second.problem.name / f"lib{folder.second.problem.name}.a"]
-    src = work / "replay.c"
-    src.write_text(REPLAY_MAIN.format(
-        p=p, P=p.upper(), K=K, times=", ".join(repr(float(v)) for v in t),
-        states=", ".join("{" + ", ".join(repr(float(v)) for v in row) + "}" for row in x)))
-    exe = work / "replay"
-    includes = [f"-I{folder.path}", f"-I{folder.path / folder.first.problem.name}",
-                f"-I{folder.path / folder.second.problem.name}"]
-    run_tool(["cc", "-O2", "-ffp-contract=off", "-std=c99", *includes, str(src),
-              *map(str, libs), "-lm", "-o", str(exe)], f"{p}: replay")
-    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
-    text = 0
-    for lib in libs:
-        for line in subprocess.run(["size", str(lib)], capture_output=True, text=True,
-                                   check=True).stdout.splitlines()[1:]:
-            text += int(line.split()[0])
-    result = {"workspace_bytes": int(out[1]), "text_bytes": text, "instructions": None,
-              "replay_matches": float(out[0]) == float(sum(float(v) for row in u[1:]
-                                                           for v in row))}
-    if shutil.which("valgrind"):
-        cg = work / "callgrind.out"
-        proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
-                               f"--toggle-collect={p}_update", str(exe)],
-                              capture_output=True, text=True)
-        m = re.search(r"^(?:totals|summary):\s+(\d+)", cg.read_text(), re.M) \
-            if proc.returncode == 0 else None
-        if not m:
-            raise BuildError(f"callgrind on {exe} failed: {proc.stderr.strip()[-300:]}")
-        result["instructions"] = int(m.group(1)) / (K - 1)
-    return result

@@ -17,8 +17,9 @@ import numpy as np
 
 from ..check.oracle import IPOPT_OPTIONS, hard_constraints
 from ..derive import OcpFunctions
-from ..errors import UsageError
+from ..errors import BuildError, UsageError
 from ..problem import Problem
+from ..solvers.lexicographic import objectives_function
 from ..status import DIVERGED, FALLBACK, OK
 
 # epsilon = 1 % of J1* plus 0.1 (the text leaves epsilon open): with 1 % alone the tolerance
@@ -150,7 +151,6 @@ class PlanCheck:
     def __init__(self, ctl, primary: Problem, secondary: Problem,
                  relative_tolerance: float = RELATIVE_TOLERANCE,
                  absolute_tolerance: float = ABSOLUTE_TOLERANCE):
-        from ..solvers.lexicographic import objectives_function
         self.ctl, self.nu = ctl, primary.nu
         self.objectives = objectives_function(primary, secondary)
         self.rel, self.abs = relative_tolerance, absolute_tolerance
@@ -199,14 +199,13 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
     from ..markdown import fmt, preamble, table
     from dataclasses import replace
 
-    from ..errors import BuildError
-    from ..solvers.lexicographic import (generate_lexicographic, load_lexicographic,
-                                         replay_cost)
-    from .mompc_figures import ON_PATH, TRANSIENT, figures
+    from ..build import generate_lexicographic
+    from ..check.lexicographic import load_lexicographic
+    from .mompc_figures import ON_PATH, TRANSIENT
     from .vehicles import perturbed_starts
 
     primary, secondary, s = decl.primary, decl.secondary, decl.settings
-    folder = generate_lexicographic(decl, Path(root) / "lexicographic" / decl.name, force=True)
+    folder = folder_for(decl, root)
     tick = (lambda k, n: progress(k, n)) if progress else None
     settings = RunSettings.from_scenario(primary, primary.scenario(None), duration=duration)
     exact_label, c_label = "LO-MOMPC exact (IPOPT, objective 1 then 2)", \
@@ -287,8 +286,8 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
                     "instructions per update", "workspace bytes", ".text bytes"], crows)
     lines += [""]
     if starts:
-        lines += [f"## From perturbed starts (the scenario's x0 plus the states' scales times "
-                  f"uniform [-1, 1], seed 0; sdot >= 0 kept: Forward Motion is hard)", ""]
+        lines += ["## From perturbed starts (the scenario's x0 plus the states' scales times "
+                  "uniform [-1, 1], seed 0; sdot >= 0 kept: Forward Motion is hard)", ""]
         srows = []
         for k, x0 in enumerate(perturbed_starts(primary, settings.scenario, starts, 0)):
             x0 = x0.copy()
@@ -340,3 +339,139 @@ def _lo_plots(problem: Problem, runs: dict, img) -> list[str]:
     fig.suptitle("Figure 5.4: path following by LO-MOMPC (exact, IPOPT; generated C)")
     save(fig, img / "lo_mompc.png")
     return ["## Figures", "", "![LO-MOMPC](img/lo_mompc.png)", ""]
+
+
+REPLAY_MAIN = """/* replay of a recorded closed loop through {p}_init/{p}_update (instruction counts) */
+#include <stdio.h>
+#include "{p}.h"
+static const double times[{K}] = {{ {times} }};
+static const double states[{K}][{P}_NX] = {{ {states} }};
+static {p}_workspace ws;
+int main(void)
+{{
+    double u[{P}_NU], checksum = 0.0;
+    int k, i;
+    {p}_setup(&ws);
+    (void){p}_init(&ws, times[0], states[0], u);
+    for (k = 1; k < {K}; ++k) {{
+        (void){p}_update(&ws, times[k], states[k], u);
+        for (i = 0; i < {P}_NU; ++i) checksum += u[i];
+    }}
+    printf("%.17g %u\\n", checksum, (unsigned)sizeof(ws));
+    return 0;
+}}
+"""
+
+
+def replay_cost(folder, t, x, u, root: Path) -> dict:
+    """The C of the folder (static libraries, -O2 -ffp-contract=off) replaying the states x
+    at the times t of a closed loop: instructions per update inside <p>_update (callgrind;
+    None without valgrind), sizeof the workspace, the .text bytes of the three libraries, and
+    whether the replay returned the loop's inputs u (their sum, to the last digit)."""
+    import re
+    import shutil
+    import subprocess
+    from ..build import cmake_build, run_tool
+    p, K = folder.name, len(t)
+    work = Path(root) / "lexicographic-replay" / f"{p}-{abs(hash((str(folder.path), K)))}"
+    cmake_build(Path(folder.path), work / "cmake", {
+        "CMAKE_BUILD_TYPE": "", "CMAKE_C_FLAGS": "-O2 -ffp-contract=off",
+        f"{p.upper()}_WERROR": "ON"}, f"{p}: static libraries")
+    libs = [work / "cmake" / f"lib{p}.a",
+            work / "cmake" / folder.first.problem.name / f"lib{folder.first.problem.name}.a",
+            work / "cmake" / folder.second.problem.name / f"lib{folder.second.problem.name}.a"]
+    src = work / "replay.c"
+    src.write_text(REPLAY_MAIN.format(
+        p=p, P=p.upper(), K=K, times=", ".join(repr(float(v)) for v in t),
+        states=", ".join("{" + ", ".join(repr(float(v)) for v in row) + "}" for row in x)))
+    exe = work / "replay"
+    includes = [f"-I{folder.path}", f"-I{folder.path / folder.first.problem.name}",
+                f"-I{folder.path / folder.second.problem.name}"]
+    run_tool(["cc", "-O2", "-ffp-contract=off", "-std=c99", *includes, str(src),
+              *map(str, libs), "-lm", "-o", str(exe)], f"{p}: replay")
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    text = 0
+    for lib in libs:
+        for line in subprocess.run(["size", str(lib)], capture_output=True, text=True,
+                                   check=True).stdout.splitlines()[1:]:
+            text += int(line.split()[0])
+    result = {"workspace_bytes": int(out[1]), "text_bytes": text, "instructions": None,
+              "replay_matches": float(out[0]) == float(sum(float(v) for row in u[1:]
+                                                           for v in row))}
+    if shutil.which("valgrind"):
+        cg = work / "callgrind.out"
+        proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
+                               f"--toggle-collect={p}_update", str(exe)],
+                              capture_output=True, text=True)
+        m = re.search(r"^(?:totals|summary):\s+(\d+)", cg.read_text(), re.M) \
+            if proc.returncode == 0 else None
+        if not m:
+            raise BuildError(f"callgrind on {exe} failed: {proc.stderr.strip()[-300:]}")
+        result["instructions"] = int(m.group(1)) / (K - 1)
+    return result
+
+
+def folder_for(decl, root: Path):
+    """The declaration's folder in the build cache."""
+    from ..build import generate_lexicographic
+    return generate_lexicographic(decl, Path(root) / "lexicographic" / decl.name, force=True)
+
+
+def run_c(folder, settings, root: Path):
+    """The C closed loop (through the binding), every sample judged from its plans:
+    (trajectory, the ordering figures)."""
+    from ..check.closed_loop import simulate
+    from ..check.lexicographic import load_lexicographic
+    primary = folder.first.problem
+    ctl = PlanCheck(load_lexicographic(folder, root), primary, folder.secondary,
+                    folder.settings.relative_tolerance, folder.settings.absolute_tolerance)
+    traj = simulate(primary, ctl, settings)
+    order = ordering(ctl.log)
+    order["returned_the_plans_first_input"] = ctl.first_input_returned
+    return traj, order
+
+
+def verify_lexicographic(decl, scenario: str | None, duration, x0, tolerance: float,
+                         root: Path, oracle: bool = False) -> dict:
+    """`verify --controller lexicographic`: the C closed loop against its Python reference,
+    the ordering at every sample from the plans, the path figures; with `oracle` the exact
+    LO-MOMPC of the same scenario beside it."""
+    from ..check.closed_loop import RunSettings, simulate
+    from ..check.metrics import max_rel_dev
+    from ..check.verify import run_summary
+    from .mompc_figures import figures
+    primary = decl.primary
+    folder = folder_for(decl, root)
+    settings = RunSettings.from_scenario(primary, primary.scenario(scenario), duration, x0)
+    c, order = run_c(folder, settings, root)
+    py = simulate(primary, folder.controller(), settings)
+    dx, du = max_rel_dev(c.x, py.x), max_rel_dev(c.u, py.u)
+    summary = {k: v for k, v in run_summary(primary, c).items()
+               if k not in ("max_residual", "final_residual")}  # the driver has no residual
+    report = {"problem": decl.name, "controller": "lexicographic",
+              "solvers": [primary.name, decl.weighted.name], "scenario": settings.scenario,
+              "horizon": primary.N, "steps": int(c.t.size - 1), **summary,
+              "max_rel_state_dev": dx, "max_rel_input_dev": du,
+              "ordering": order, "fallback_samples": int(np.sum((c.status & FALLBACK) != 0)),
+              "path": figures(primary, c), "_runs": {"C": c, "Python": py}}
+    failures = []
+    if max(dx, du) > tolerance:
+        failures.append(f"C and Python differ by {max(dx, du):.3g} > {tolerance:g}")
+    if order["held"] != order["samples"]:
+        failures.append(f"J1 <= J1* + epsilon held at {order['held']} of {order['samples']} "
+                        "samples")
+    if not order["returned_the_plans_first_input"]:
+        failures.append("an input is not the first of the returned plan")
+    if np.any((c.status & DIVERGED) != 0):
+        failures.append("DIVERGED samples")
+    if oracle:
+        ex = LexicographicController(primary, decl.secondary,
+                                     decl.settings.relative_tolerance,
+                                     decl.settings.absolute_tolerance)
+        exact = simulate(primary, ex, settings)
+        report["oracle_path"] = figures(primary, exact)
+        report["oracle_ordering"] = ordering(ex.log)
+        report["_runs"]["exact"] = exact
+    report["failures"] = failures
+    report["passed"] = not failures
+    return report
