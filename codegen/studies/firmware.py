@@ -59,21 +59,24 @@ def _run(cmd, what):
 
 
 def arm_size(folder: Path, prefix: str, target: str, opt: str, single: bool,
-             work: Path) -> dict:
+             work: Path, parts: tuple = ()) -> dict:
     """Sections of the solver library's objects (sum over its .c files), sizeof(workspace),
-    and the symbols a linked firmware image would pull in from the heap or stdio."""
+    and the symbols a linked firmware image would pull in from the heap or stdio. `parts`:
+    (folder, prefix) of generated folders the folder is built over (a lexicographic folder's
+    two solvers), compiled and counted with it."""
     why = arm_available()
     if why:
         raise BuildError(why)
     work.mkdir(parents=True, exist_ok=True)
+    precision = "SINGLE" if single else "DOUBLE"
     flags = TARGETS[target].split() + [opt, "-std=c99", "-Wall", "-Wextra", "-Wpedantic",
-                                       "-Werror", "-ffunction-sections", "-fdata-sections",
-                                       "-I", str(folder),
-                                       f"-D{prefix.upper()}_{'SINGLE' if single else 'DOUBLE'}"
-                                       "_PRECISION"]
+                                       "-Werror", "-ffunction-sections", "-fdata-sections"]
+    for f, p in ((folder, prefix),) + tuple(parts):
+        flags += ["-I", str(f), f"-D{p.upper()}_{precision}_PRECISION"]
     objects, sections = [], {".text": 0, ".rodata": 0, ".data": 0, ".bss": 0}
     undefined = set()
-    for c in sorted(Path(folder).glob("*.c")):
+    own = {p for _, p in parts} | {prefix}
+    for c in sorted(c for f in [folder] + [f for f, _ in parts] for c in Path(f).glob("*.c")):
         obj = work / (c.stem + ".o")
         _run([ARM_GCC, *flags, "-c", str(c), "-o", str(obj)], f"{ARM_GCC} {c.name}")
         objects.append(obj)
@@ -105,7 +108,8 @@ def arm_size(folder: Path, prefix: str, target: str, opt: str, single: bool,
             "firmware_text": int(image[0]),
             "forbidden_symbols": sorted((undefined & set(FORBIDDEN))
                                         | (symbols & set(FORBIDDEN_IN_IMAGE))),
-            "libm_calls": sorted(u for u in undefined if not u.startswith(prefix))}
+            "libm_calls": sorted(u for u in undefined
+                                 if not any(u.startswith(p) for p in own))}
 
 
 def per_update_instructions(harness, settings, work: Path):

@@ -285,6 +285,7 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
     lines += table(["controller", "trials per update", "Newton steps per trial",
                     "instructions per update", "workspace bytes", ".text bytes"], crows)
     lines += [""]
+    lines += arm_rows(folder, Path(root) / "lexicographic-arm")
     if starts:
         lines += ["## From perturbed starts (the scenario's x0 plus the states' scales times "
                   "uniform [-1, 1], seed 0; sdot >= 0 kept: Forward Motion is hard)", ""]
@@ -409,6 +410,28 @@ def replay_cost(folder, t, x, u, root: Path) -> dict:
             raise BuildError(f"callgrind on {exe} failed: {proc.stderr.strip()[-300:]}")
         result["instructions"] = int(m.group(1)) / (K - 1)
     return result
+
+
+def arm_rows(folder, work: Path) -> list[str]:
+    """The firmware rows: the folder's three parts built for a Cortex-M4F at -Os (float and
+    double), code, workspace, and whether a linked image pulls in the heap or stdio."""
+    from ..markdown import table
+    from .firmware import arm_available, arm_size
+    if arm_available():
+        return [f"Cortex-M4F sizes not measured: {arm_available()}", ""]
+    parts = tuple((Path(folder.path) / g.problem.name, g.problem.name)
+                  for g in (folder.first, folder.second))
+    rows = []
+    for single in (True, False):
+        r = arm_size(Path(folder.path), folder.name, "cortex-m4f", "-Os", single,
+                     work / ("f32" if single else "f64"), parts)
+        rows.append([r["precision"], f"{r['text']:,}", f"{r['rodata'] + r['data']:,}",
+                     f"{r['workspace_bytes']:,}", f"{r['firmware_text']:,}",
+                     ", ".join(r["forbidden_symbols"]) or "none"])
+    return ["Cortex-M4F, arm-none-eabi-gcc -Os, the driver and both solvers (the sizes of "
+            "`report firmware`):", ""] + table(
+        ["precision", ".text bytes", ".rodata + .data bytes", "workspace bytes",
+         "linked image .text bytes", "heap or stdio symbols"], rows) + [""]
 
 
 def folder_for(decl, root: Path):
