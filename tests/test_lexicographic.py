@@ -36,6 +36,7 @@ def folder(module, build_root):
                                   "falcon_lo_mompc", force=True)
 
 
+@pytest.mark.slow
 def test_generated_lo_mompc_matches_its_reference_holds_the_ordering_and_assigns_the_speed(
         module, folder, build_root):
     pr = module.primary
@@ -80,6 +81,7 @@ def test_with_no_tolerance_objective_1s_input_is_returned(module, folder, build_
         assert ctl.set_tolerance(*bad) == BAD_ARGUMENT
 
 
+@pytest.mark.slow
 def test_the_folder_builds_alone_with_every_compiler_under_werror(folder, build_root):
     P = folder.name.upper()
     for cc in compilers():
