@@ -204,7 +204,9 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
     settings, name = decl.settings, decl.name
     out = Path(out)
     check_output_folder(out, force)
-    first = generate(primary, out / primary.name, force=force)
+    first = generate(primary, out / primary.name, force=force,
+                     **({"gn_iterations": settings.first_iterations}
+                        if settings.first_iterations else {}))
     second = generate(weighted, out / weighted.name, force=force,
                             gn_iterations=settings.second_iterations)
     for g in (first, second):
@@ -221,7 +223,8 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
     ctx = {"p": name, "P": name.upper(), "a": primary.name, "A": primary.name.upper(),
            "b": weighted.name, "B": weighted.name.upper(), "pd": pd, "version": __version__,
            "casadi": casadi_work_sizes([fn]), "single_precision": False,
-           **{k: v for k, v in asdict(settings).items() if k != "second_iterations"}}
+           **{k: v for k, v in asdict(settings).items()
+              if k not in ("first_iterations", "second_iterations")}}
     digest = problem_hash({"objectives": files, "context": {k: str(v) for k, v in ctx.items()},
                            "first": _lexicographic_hash(out / primary.name),
                            "second": _lexicographic_hash(out / weighted.name)})

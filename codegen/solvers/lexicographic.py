@@ -53,6 +53,8 @@ class LexicographicSettings:
     # Newton steps of the weighted solver per update: its stage cost is stiff where w is
     # large, and 4 steps leave the surge oscillating there (docs/lo_mompc.md)
     second_iterations: int = 8
+    # the first solver's Newton steps per update (0: its problem's own setting)
+    first_iterations: int = 0
     weight: str = "lexicographic_weight"
 
     def validated(self) -> "LexicographicSettings":
@@ -70,6 +72,9 @@ class LexicographicSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise UsageError(f"lexicographic {name} = {v!r}: finite and >= 0")
+        if not (isinstance(self.first_iterations, int) and self.first_iterations >= 0):
+            raise UsageError(f"lexicographic first_iterations = {self.first_iterations!r}: "
+                             "an integer >= 0 (0: the first problem's own setting)")
         if not (isinstance(self.second_iterations, int) and self.second_iterations >= 1):
             raise UsageError(f"lexicographic second_iterations = {self.second_iterations!r}: "
                              "an integer >= 1")

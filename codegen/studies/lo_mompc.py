@@ -150,8 +150,13 @@ class PlanCheck:
 
     def __init__(self, ctl, primary: Problem, secondary: Problem,
                  relative_tolerance: float = RELATIVE_TOLERANCE,
-                 absolute_tolerance: float = ABSOLUTE_TOLERANCE):
+                 absolute_tolerance: float = ABSOLUTE_TOLERANCE, optimum: bool = False):
+        """optimum: also solve objective 1 exactly (IPOPT) at every sample: `against_optimum`
+        is then the log with J1* that optimum instead of the first solver's plan's J1."""
         self.ctl, self.nu = ctl, primary.nu
+        self.exact = LexicographicController(primary, secondary) if optimum else None
+        self.against_optimum: list[Sample] = []
+        self._warm = None
         self.objectives = objectives_function(primary, secondary)
         self.rel, self.abs = relative_tolerance, absolute_tolerance
         self.residual_norm = 0.0
@@ -165,26 +170,46 @@ class PlanCheck:
         J1_star, J2_first = (float(v) for v in self.objectives(U1, x))
         self.log.append(Sample(J1_star, J1, J2, J2_first,
                                self.rel * abs(J1_star) + self.abs, not status & DIVERGED))
+        if self.exact is not None:
+            e = self.exact
+            warm = U1 if self._warm is None else np.concatenate([self._warm[self.nu:],
+                                                                 self._warm[-self.nu:]])
+            sol = e.first(x0=warm, p=np.asarray(x, dtype=float), lbx=e.lbx, ubx=e.ubx,
+                          lbg=e.lo_g, ubg=e.hi_g)
+            self._warm = np.array(sol["x"]).ravel()
+            J1_opt = min(float(sol["f"]), J1_star)  # IPOPT's, unless the plan's is lower
+            self.against_optimum.append(Sample(
+                J1_opt, J1, J2, J2_first, self.rel * abs(J1_opt) + self.abs,
+                bool(e.first.stats()["success"])))
         self.first_input_returned &= bool(np.array_equal(u, U[:self.nu]))
         return u, status
 
     def init(self, t, x):
         self.log.clear()
+        self.against_optimum.clear()
+        self._warm = None
         return self._check(x, self.ctl.init(t, x))
 
     def update(self, t, x):
         return self._check(x, self.ctl.update(t, x))
 
 
-def _lo_row(label, primary, run, check, applies):
+def _lo_row(label, primary, run, check, applies, against_optimum=None):
+    """against_optimum: the log with J1* objective 1's exact optimum (a generated
+    controller's; the exact controller's J1* is that optimum already)."""
     from ..markdown import fmt
     from .mompc_figures import figures
     f = figures(primary, run)
     sdot = run.x[:, primary.state_names.index("sdot")]
     o = ordering(check)
+    held = f"{o['held']}/{o['samples']}" if applies else "J1 = J1*"
+    if against_optimum is not None:
+        held_opt = f"{ordering(against_optimum)['held']}/{o['samples']}"
+    else:
+        held_opt = held if applies else ""
     return [label, f"{f['reached']:g}", fmt(f["path_rms"]), fmt(f["path_late"]),
             f"{f['surge_mean']:.4f}", fmt(f["surge_dev"]), f"{f['lag']:.2f}",
-            fmt(float(sdot.min())), f"{o['held']}/{o['samples']}" if applies else "J1 = J1*",
+            fmt(float(sdot.min())), held, held_opt,
             fmt(o["worst_excess"]) if applies else "",
             fmt(o["J2_gain_median"]) if applies else "", str(o["failures"])]
 
@@ -215,18 +240,25 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
         ctl = LexicographicController(primary, secondary, apply=apply)
         runs[label] = simulate(primary, ctl, settings, progress=tick)
         rows.append(_lo_row(label, primary, runs[label], ctl.log, apply == "second"))
-    c = PlanCheck(load_lexicographic(folder, root), primary, secondary)
+    c = PlanCheck(load_lexicographic(folder, root), primary, secondary, optimum=True)
     runs[c_label] = simulate(primary, c, settings, progress=tick)
-    rows.insert(1, _lo_row(c_label, primary, runs[c_label], c.log, True))
+    rows.insert(1, _lo_row(c_label, primary, runs[c_label], c.log, True, c.against_optimum))
+    vs_optimum = ordering(c.against_optimum)
+    first_excess = np.array([a.J1_star - b.J1_star for a, b in zip(c.log, c.against_optimum)])
+    first_ok = int(sum(a.J1_star <= b.J1_star + b.epsilon
+                       for a, b in zip(c.log, c.against_optimum)))
     ablations = {}
-    for iterations in (4, 12):  # the weighted solver's Newton steps per trial (8 kept)
-        d = replace(decl, settings=replace(s, second_iterations=iterations))
+    for key, value, what in (("second_iterations", 4, "Newton steps per trial"),
+                             ("second_iterations", 12, "Newton steps per trial"),
+                             ("first_iterations", 8, "Newton steps of the first solver")):
+        d = replace(decl, settings=replace(s, **{key: value}))
         f_ab = generate_lexicographic(d, Path(root) / "lexicographic" /
-                                      f"{decl.name}-gn{iterations}", force=True)
-        cab = PlanCheck(load_lexicographic(f_ab, root), primary, secondary)
-        label = f"generated C, {iterations} Newton steps per trial (not kept)"
+                                      f"{decl.name}-{key}{value}", force=True)
+        cab = PlanCheck(load_lexicographic(f_ab, root), primary, secondary, optimum=True)
+        label = f"generated C, {value} {what} (not kept)"
         run = simulate(primary, cab, settings, progress=tick)
-        rows.insert(1 + len(ablations) + 1, _lo_row(label, primary, run, cab.log, True))
+        rows.insert(1 + len(ablations) + 1, _lo_row(label, primary, run, cab.log, True,
+                                                    cab.against_optimum))
         ablations[label] = (f_ab, run)
     reference = simulate(primary, folder.controller(), settings, progress=tick)
     c_dev = max(max_rel_dev(runs[c_label].x, reference.x),
@@ -256,6 +288,7 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
             f"max path error after {TRANSIENT:g} s (m)",
             f"mean surge after {TRANSIENT:g} s (m/s)", "max abs(u - 1) after",
             "s_r - s at the end", "least sdot", "J1 <= J1* + epsilon held",
+            "held against objective 1's exact optimum",
             "worst (J1 - J1* - epsilon) / max(J1*, 1)",
             "objective 2 gained over the first solve (median)",
             "failures (IPOPT; C: DIVERGED samples)"]
@@ -267,7 +300,22 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
               "J2(U1), U1 the first solve's sequence, U2 the applied one.", "",
               f"The generated C against its Python reference over the closed loop: largest "
               f"relative deviation of states and inputs {fmt(c_dev)}; the C returned its first "
-              f"solver's input (FALLBACK) at {fallback} of {runs[c_label].t.size} samples.",
+              f"solver's input (FALLBACK) at {fallback} of {runs[c_label].t.size} samples. "
+              "`held against objective 1's exact optimum`: J1* IPOPT's optimum of objective 1 "
+              "(Forward Motion hard) at the states of the C's run instead of J1 of the first "
+              f"solver's plan: held at {vs_optimum['held']} of {vs_optimum['samples']} samples, "
+              f"worst (J1 - J1* - epsilon) / max(J1*, 1) {fmt(vs_optimum['worst_excess'])}. "
+              f"The first solver's own plan is within epsilon of that optimum at {first_ok} of "
+              f"{len(first_excess)} samples (its excess: median "
+              f"{fmt(float(np.median(first_excess)))}, "
+              f"largest {fmt(float(np.max(first_excess)))}, epsilon >= "
+              f"{ABSOLUTE_TOLERANCE:g}), and the C gives objective 2 the whole epsilon above "
+              "that plan: its plans exceed the exact bound by the first solver's excess. More "
+              "Newton steps of the first solver do not close it (the row above): the first "
+              "solver converges to the optimum of its own problem, whose barriers (the input "
+              "bounds' and Forward Motion's, weight FORWARD_MOTION_BARRIER in the example) "
+              "cost J1; with Forward Motion's default weight 1e-2 the plans brake s through "
+              "sdot = 0 from start p3 (set FORWARD_MOTION_BARRIER in the example to rerun).",
               ""]
     lines += ["## Cost of the generated C", "",
               "A replay of each closed loop's states through `<prefix>_update` (x86-64, gcc -O2 "
@@ -279,10 +327,12 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
         cost = replay_cost(f_c, run.t, run.x, run.u, root)
         if not cost["replay_matches"]:
             raise BuildError(f"{label}: the replay did not return the closed loop's inputs")
-        crows.append([label, f"{f_c.settings.trials}", f"{f_c.settings.second_iterations}",
+        crows.append([label, f"{f_c.settings.trials}", f"{f_c.first.options.gn_iterations}",
+                      f"{f_c.settings.second_iterations}",
                       "-" if cost["instructions"] is None else f"{cost['instructions']:,.0f}",
                       f"{cost['workspace_bytes']:,}", f"{cost['text_bytes']:,}"])
-    lines += table(["controller", "trials per update", "Newton steps per trial",
+    lines += table(["controller", "trials per update", "Newton steps of the first solver",
+                    "Newton steps per trial",
                     "instructions per update", "workspace bytes", ".text bytes"], crows)
     lines += [""]
     lines += arm_rows(folder, Path(root) / "lexicographic-arm")
@@ -302,8 +352,8 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
             rc = simulate(primary, cc, st, progress=tick)
             for label, run, log in (("exact", rex, ex.log), ("generated C", rc, cc.log)):
                 row = _lo_row(label, primary, run, log, True)
-                srows.append([f"p{k + 1}"] + row[:10] + [row[11]])
-        lines += table(["start"] + head[:10] + [head[11]], srows)
+                srows.append([f"p{k + 1}"] + row[:9] + [row[10], row[12]])
+        lines += table(["start"] + head[:9] + [head[10], head[12]], srows)
         lines += [""]
     lines += _lo_plots(primary, runs, img)
     return "\n".join(lines) + "\n"
@@ -342,7 +392,7 @@ def _lo_plots(problem: Problem, runs: dict, img) -> list[str]:
     return ["## Figures", "", "![LO-MOMPC](img/lo_mompc.png)", ""]
 
 
-REPLAY_MAIN = """/* replay of a recorded closed loop through {p}_init/{p}_update (instruction counts) */
+REPLAY_MAIN = """/* a recorded closed loop replayed through {p}_init/_update (instruction counts) */
 #include <stdio.h>
 #include "{p}.h"
 static const double times[{K}] = {{ {times} }};
