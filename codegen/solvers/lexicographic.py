@@ -228,8 +228,8 @@ class LexicographicReference:
         else:
             prev = self.first.get_state()
             u, status = self.first.update(t, x)
-        if status & REFUSED:
-            return u, status
+        if status & REFUSED:  # the input returned last, not the first solver's
+            return (u if first else self.U[:self.nu].copy()), status
         U_first = self.first.get_solution()[0]
         J1_star, J2_first = self._objectives(U_first, x)
         epsilon = self.rel * abs(J1_star) + self.abs
