@@ -208,7 +208,7 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
                      **({"gn_iterations": settings.first_iterations}
                         if settings.first_iterations else {}))
     second = generate(weighted, out / weighted.name, force=force,
-                            gn_iterations=settings.second_iterations)
+                      gn_iterations=settings.second_iterations)
     for g in (first, second):
         if getattr(g.options, "step", None) != "gauss_newton":
             raise ProblemError(f"lexicographic MPC: {g.problem.name} builds a "
@@ -239,7 +239,7 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
                                         "second": weighted.name}, list(files),
         {"states": list(primary.state_names), "inputs": list(primary.input_names),
          "N": int(primary.N), "sample_time": float(primary.sample_time)})
-    write_folder(out, files, force=True)
+    write_folder(out, files, force=True)  # checked above, before the solver folders went in
     return LexicographicFolder(out, name, first, second, fn, settings, secondary)
 
 

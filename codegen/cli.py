@@ -520,8 +520,8 @@ def _verify_lexicographic(args) -> int:
     from .studies.lo_mompc import verify_lexicographic
     decl = _lexicographic(args, "verify", ("oracle", "plot"))
     note("generating, compiling both solvers and the driver (cached), running the closed loops")
-    report = verify_lexicographic(decl, args.scenario, args.duration, args.x0, args.tolerance, _root(args),
-                    oracle=args.oracle)
+    report = verify_lexicographic(decl, args.scenario, args.duration, args.x0, args.tolerance,
+                                  _root(args), oracle=args.oracle)
     if args.plot:
         from .check.plot import plot_runs
         plot_runs(decl.primary, report["_runs"], args.plot,

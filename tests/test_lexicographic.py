@@ -4,6 +4,7 @@ the returned plan at every sample (recomputed here from the plans), the path rea
 surge assigned as the exact LO-MOMPC does, the fallback to objective 1's input, the refusals."""
 
 import math
+from dataclasses import astuple
 
 import numpy as np
 import pytest
@@ -43,8 +44,13 @@ def test_generated_lo_mompc_matches_its_reference_holds_the_ordering_and_assigns
     settings = RunSettings.from_scenario(pr, pr.scenario("sine"), duration=6.0)
     c = PlanCheck(load_lexicographic(folder, build_root), module.primary, module.secondary)
     run_c = simulate(pr, c, settings)
-    run_py = simulate(pr, folder.controller(), settings)
+    ref = folder.controller()
+    run_py = simulate(pr, ref, settings)
     assert max_rel_dev(run_c.x, run_py.x) <= 1e-8 and max_rel_dev(run_c.u, run_py.u) <= 1e-8
+    # the driver's decisions, sample by sample: J1*, epsilon, J1, J2, the weight, the trial
+    assert [s.chosen for s in c.ctl.log] == [s.chosen for s in ref.log]
+    np.testing.assert_allclose([astuple(s)[:6] for s in c.ctl.log],
+                               [astuple(s)[:6] for s in ref.log], rtol=1e-9, atol=1e-12)
     order = ordering(c.log)  # J1 and J1* from the plans, by the exact controller's objectives
     assert order["held"] == order["samples"] == run_c.t.size
     assert order["worst_excess"] <= 1e-12 and c.first_input_returned

@@ -2,8 +2,9 @@
 solvers, and its Python reference.
 
 J1 <= J1* + epsilon couples every stage of the horizon, so no stage-wise Newton step takes it
-(docs/lo_mompc.md). Its solution is that of objective 2 plus w times objective 1 for the
-multiplier w of the bound, so the second solve is a search over w, each trial an update of a
+(docs/lo_mompc.md). Where the problem is locally convex its solution is that of objective 2
+plus w times objective 1 for the multiplier w of the bound, so the second solve is a search
+over w, each trial an update of a
 generated solver of that weighted problem (w one of its parameters): every update
 
 1. the first solver (objective 1) updates; J1* = J1 of its plan, epsilon = rel |J1*| + abs;
@@ -15,7 +16,8 @@ generated solver of that weighted problem (w one of its parameters): every updat
    shared by the searching instances for the next update; if none meets it, the first
    solver's (FALLBACK), which does, and w grows by `step`.
 
-So the returned plan meets the bound at every update by construction, with fixed work (one
+So the returned plan meets the bound at every update by construction (J1* being J1 of the
+first solver's plan, not the exact optimum: docs/lo_mompc.md measures both), with fixed work (one
 update of the first solver, `trials` of the second, `trials + 1` evaluations of the
 objectives). The generated folder (codegen.build.generate_lexicographic) holds both solver
 folders, the objectives by CasADi and the driver (templates/lexicographic);
