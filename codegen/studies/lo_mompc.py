@@ -226,7 +226,7 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
 
     from ..build import generate_lexicographic
     from ..check.lexicographic import load_lexicographic
-    from .mompc_figures import ON_PATH, TRANSIENT
+    from .mompc_figures import ON_PATH, TRANSIENT, figures
     from .vehicles import perturbed_starts
 
     primary, secondary, s = decl.primary, decl.secondary, decl.settings
@@ -248,18 +248,24 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
     first_ok = int(sum(a.J1_star <= b.J1_star + b.epsilon
                        for a, b in zip(c.log, c.against_optimum)))
     ablations = {}
-    for key, value, what in (("second_iterations", 4, "Newton steps per trial"),
-                             ("second_iterations", 12, "Newton steps per trial"),
-                             ("first_iterations", 8, "Newton steps of the first solver")):
-        d = replace(decl, settings=replace(s, **{key: value}))
-        f_ab = generate_lexicographic(d, Path(root) / "lexicographic" /
-                                      f"{decl.name}-{key}{value}", force=True)
+    for tag, changes, what in (
+            ("gn4", {"second_iterations": 4}, "4 Newton steps per trial"),
+            ("gn12", {"second_iterations": 12}, "12 Newton steps per trial"),
+            ("first8", {"first_iterations": 8}, "8 Newton steps of the first solver"),
+            ("half", {"relative_tolerance": s.relative_tolerance / 2,
+                      "absolute_tolerance": s.absolute_tolerance / 2},
+             "its bound at epsilon / 2 above the first solver's plan")):
+        d = replace(decl, settings=replace(s, **changes))
+        f_ab = generate_lexicographic(d, Path(root) / "lexicographic" / f"{decl.name}-{tag}",
+                                      force=True)
         cab = PlanCheck(load_lexicographic(f_ab, root), primary, secondary, optimum=True)
-        label = f"generated C, {value} {what} (not kept)"
+        label = f"generated C, {what} (not kept)"
         run = simulate(primary, cab, settings, progress=tick)
         rows.insert(1 + len(ablations) + 1, _lo_row(label, primary, run, cab.log, True,
                                                     cab.against_optimum))
         ablations[label] = (f_ab, run)
+        if tag == "half":
+            half = (ordering(cab.against_optimum), figures(primary, run))
     reference = simulate(primary, folder.controller(), settings, progress=tick)
     c_dev = max(max_rel_dev(runs[c_label].x, reference.x),
                 max_rel_dev(runs[c_label].u, reference.u))
@@ -315,8 +321,11 @@ def lo_report(decl, command: str, img, root, duration=None, starts: int = 3,
               "solver converges to the optimum of its own problem, whose barriers (the input "
               "bounds' and Forward Motion's, weight FORWARD_MOTION_BARRIER in the example) "
               "cost J1; with Forward Motion's default weight 1e-2 the plans brake s through "
-              "sdot = 0 from start p3 (set FORWARD_MOTION_BARRIER in the example to rerun).",
-              ""]
+              "sdot = 0 from start p3 (set FORWARD_MOTION_BARRIER in the example to rerun). "
+              "A margin for that excess is the trade (`<prefix>_set_tolerance`): with the "
+              "bound at epsilon / 2 above the first solver's plan the exact bound holds at "
+              f"{half[0]['held']} of {half[0]['samples']} samples and the surge strays up to "
+              f"{fmt(half[1]['surge_dev'])} from 1 after the transient.", ""]
     lines += ["## Cost of the generated C", "",
               "A replay of each closed loop's states through `<prefix>_update` (x86-64, gcc -O2 "
               "-ffp-contract=off; instructions by callgrind inside the update, the mean over "
