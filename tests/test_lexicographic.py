@@ -162,3 +162,23 @@ def test_the_reference_refuses_as_the_c_does(module, folder):
     assert status & NONFINITE_INPUT and np.array_equal(u, u1)
     u, status = ref.update(0.1, x)
     assert status & BAD_TIME and np.array_equal(u, u1)
+
+
+@pytest.mark.slow
+def test_the_pair_builds_for_a_cortex_m_without_heap_stdio_or_globals(folder, tmp_path):
+    """The driver and both solvers for a Cortex-M4F at -Os, float and double: no heap or
+    stdio in a linked image, no mutable global state; the workspace halves in float."""
+    from codegen.studies.firmware import arm_available, arm_size
+
+    from conftest import INSTALL, require
+    require(arm_available(), INSTALL["arm-none-eabi-gcc"])
+    parts = tuple((folder.path / g.problem.name, g.problem.name)
+                  for g in (folder.first, folder.second))
+    workspace = {}
+    for single in (True, False):
+        r = arm_size(folder.path, folder.name, "cortex-m4f", "-Os", single,
+                     tmp_path / f"m4f{single}", parts)
+        assert r["forbidden_symbols"] == [] and r["data"] == 0 and r["bss"] == 0, r
+        assert r["text"] > 0
+        workspace[single] = r["workspace_bytes"]
+    assert 0.45 < workspace[True] / workspace[False] < 0.55
