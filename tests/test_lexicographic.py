@@ -127,17 +127,20 @@ def test_verify_and_build_take_the_declaration_from_the_problem_file(build_root,
     assert bad.returncode != 0 and "define `lexicographic = Lexicographic(...)`" in bad.stderr
 
 
-def test_a_refused_update_returns_the_first_solvers_input_and_status(module, folder,
-                                                                     build_root):
+@pytest.mark.parametrize("kind", ["C", "Python"])
+def test_a_refused_update_returns_the_input_returned_last(module, folder, build_root, kind):
     """NaN in x, a time not after the last, an update before init: the first solver's
-    refusal and input come back, and the next valid update proceeds as if none happened."""
+    refusal comes back with the input returned last (before init: the initial one), in the C
+    as in its reference, and the next valid update proceeds as if none happened."""
     from codegen.status import BAD_TIME, NONFINITE_INPUT, NOT_INITIALIZED
-    pr = module.primary
-    x = np.array(pr.scenario("sine").x0, dtype=float)
-    ref, ctl = load_lexicographic(folder, build_root), load_lexicographic(folder, build_root)
+
+    def make():
+        return load_lexicographic(folder, build_root) if kind == "C" else folder.controller()
+    x = np.array(module.primary.scenario("sine").x0, dtype=float)
+    twin, ctl = make(), make()
     u, status = ctl.update(0.0, x)
     assert status & NOT_INITIALIZED and np.all(np.isfinite(u))
-    for c in (ref, ctl):
+    for c in (twin, ctl):
         c.init(0.0, x)
     u1, _ = ctl.update(0.1, x)
     bad = x.copy()
@@ -146,22 +149,8 @@ def test_a_refused_update_returns_the_first_solvers_input_and_status(module, fol
     assert status & NONFINITE_INPUT and np.array_equal(u, u1)
     u, status = ctl.update(0.1, x)
     assert status & BAD_TIME and np.array_equal(u, u1)
-    ref.update(0.1, x)
-    assert np.array_equal(ctl.update(0.2, x)[0], ref.update(0.2, x)[0])
-
-
-def test_the_reference_refuses_as_the_c_does(module, folder):
-    from codegen.status import BAD_TIME, NONFINITE_INPUT
-    x = np.array(module.primary.scenario("sine").x0, dtype=float)
-    ref = folder.controller()
-    ref.init(0.0, x)
-    u1, _ = ref.update(0.1, x)
-    bad = x.copy()
-    bad[3] = math.inf
-    u, status = ref.update(0.2, bad)
-    assert status & NONFINITE_INPUT and np.array_equal(u, u1)
-    u, status = ref.update(0.1, x)
-    assert status & BAD_TIME and np.array_equal(u, u1)
+    twin.update(0.1, x)
+    assert np.array_equal(ctl.update(0.2, x)[0], twin.update(0.2, x)[0])
 
 
 @pytest.mark.slow
