@@ -240,7 +240,7 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
         {"states": list(primary.state_names), "inputs": list(primary.input_names),
          "N": int(primary.N), "sample_time": float(primary.sample_time)})
     write_folder(out, files, force=True)  # checked above, before the solver folders went in
-    return LexicographicFolder(out, name, first, second, fn, settings, secondary)
+    return LexicographicFolder(out, name, first, second, fn, secondary, settings)
 
 
 def _lexicographic_hash(folder: Path) -> str:

@@ -473,8 +473,7 @@ def _lexicographic(args, command: str, allowed: tuple[str, ...]):
 
 
 def _build_lexicographic(args) -> int:
-    from .build import generate_lexicographic
-    from .check.lexicographic import shared_library
+    from .build import generate_lexicographic, shared_library
     from .check.verify import run_summary
     from .studies.lo_mompc import replay_cost, run_c
     decl = _lexicographic(args, "build", ("plot",))
@@ -488,7 +487,7 @@ def _build_lexicographic(args) -> int:
     root = _root(args)
     settings = _settings(decl.primary, args) if args.run else None
     note("compiling the folder alone with CMake (-Werror)")
-    shared_library(folder, root)
+    shared_library(folder.path, False, root)
     print(f"generated {out}/ (lexicographic: {decl.primary.name} then "
           f"{decl.settings.trials} trials of {decl.weighted.name}); compiled with -Wall "
           "-Wextra -Wpedantic -Werror")

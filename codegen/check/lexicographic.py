@@ -1,19 +1,16 @@
 """The generated C of a lexicographic controller (codegen.build.generate_lexicographic) as a
-Python object: the folder built as one shared library (-O2 -ffp-contract=off, -Werror) and
-called through ctypes with the calls of its Python reference (LexicographicReference)."""
+Python object: the folder built as one shared library (build.shared_library, as any generated
+folder) and called through ctypes with the calls of its Python reference (LexicographicReference)."""
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
 from pathlib import Path
 
 import numpy as np
 
-from ..build import cmake_build
-from ..errors import UsageError
-from ..paths import exclusive
-from ..solvers.lexicographic import REFUSED, LexicographicFolder, Sample
+from ..build import shared_library
+from ..solvers.lexicographic import REFUSED, Decision, LexicographicFolder
 
 
 class LexicographicBinding:
@@ -23,7 +20,7 @@ class LexicographicBinding:
 
     def __init__(self, folder: LexicographicFolder, root: Path):
         self.folder = folder
-        lib = shared_library(folder, Path(root))
+        lib = shared_library(folder.path, False, Path(root))
         self.lib = ctypes.CDLL(str(lib))
         p = folder.name
         pr = folder.first.problem
@@ -45,7 +42,7 @@ class LexicographicBinding:
         self.ws = ctypes.create_string_buffer(int(self._f["workspace_bytes"]()))
         self._f["setup"](self.ws)
         self.residual_norm = 0.0
-        self.log: list[Sample] = []
+        self.log: list[Decision] = []
 
     def _call(self, fn, t, x):
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -56,7 +53,7 @@ class LexicographicBinding:
         if not status & REFUSED:
             s = np.zeros(self.NSAMPLE)
             self._f["last_sample"](self.ws, s)
-            self.log.append(Sample(*[float(v) for v in s[:6]], int(s[6])))
+            self.log.append(Decision(*[float(v) for v in s[:6]], int(s[6])))
         return u, status
 
     def init(self, t, x):
@@ -78,29 +75,6 @@ class LexicographicBinding:
         U = np.zeros(self.n)
         self._f["get_first_solution"](self.ws, U)
         return U
-
-
-def shared_library(folder: LexicographicFolder, root: Path) -> Path:
-    """Build the folder's C as one shared library (-O2 -ffp-contract=off, -Werror), cached
-    by the digest of every source of the folder and its two solver folders."""
-    digest = hashlib.sha256()
-    for path in sorted(Path(folder.path).rglob("*")):
-        if path.is_file() and path.suffix in (".c", ".h", ".txt"):
-            digest.update(str(path.relative_to(folder.path)).encode() + b"\0"
-                          + path.read_bytes())
-    build = Path(root) / "binding" / f"{folder.name}-{digest.hexdigest()[:12]}"
-    lib = build / f"lib{folder.name}.so"
-    with exclusive(build):
-        if not lib.exists():
-            P = folder.name.upper()
-            cmake_build(Path(folder.path), build / "cmake", {
-                f"{P}_SHARED": "ON", f"{P}_WERROR": "ON", "CMAKE_BUILD_TYPE": "",
-                "CMAKE_C_FLAGS": "-O2 -ffp-contract=off"}, f"building {folder.path} for Python")
-            built = build / "cmake" / f"lib{folder.name}.so"
-            if not built.exists():
-                raise UsageError(f"building {folder.path}: lib{folder.name}.so not produced")
-            built.replace(lib)
-    return lib
 
 
 def load_lexicographic(folder: LexicographicFolder, root: Path) -> LexicographicBinding:

@@ -165,15 +165,15 @@ class LexicographicFolder:
     first: object      # build.Generated of objective 1
     second: object     # build.Generated of objective 2 plus w times objective 1
     objectives: ca.Function
+    secondary: Problem   # objective 2's problem (J2)
     settings: LexicographicSettings = field(default_factory=LexicographicSettings)
-    secondary: Problem | None = None   # objective 2's problem (J2)
 
     def controller(self) -> "LexicographicReference":
         return LexicographicReference(self)
 
 
 @dataclass
-class Sample:
+class Decision:
     J1_star: float
     epsilon: float
     J1: float
@@ -203,7 +203,7 @@ class LexicographicReference:
         self.U_first = np.zeros(self.n)
         self.initialized = False
         self.residual_norm = 0.0
-        self.log: list[Sample] = []
+        self.log: list[Decision] = []
 
     def set_tolerance(self, relative: float, absolute: float) -> int:
         if not (math.isfinite(relative) and math.isfinite(absolute) and relative >= 0.0
@@ -284,7 +284,7 @@ class LexicographicReference:
         for k in range(1, self.s.trials):
             if k != chosen:
                 self.trial[k].set_state(state)
-        self.log.append(Sample(J1_star, epsilon, J1, J2, J2_first, self.weight, chosen))
+        self.log.append(Decision(J1_star, epsilon, J1, J2, J2_first, self.weight, chosen))
         return np.array(u, dtype=float), status
 
     def init(self, t: float, x):

@@ -49,6 +49,14 @@ class Profile:
     functions: dict[str, float] = field(default_factory=dict)   # inclusive, per update
 
 
+def callgrind_total(out: Path) -> int:
+    """The instructions callgrind collected (its output file's totals line)."""
+    m = re.search(r"^(?:totals|summary):\s+(\d+)", Path(out).read_text(), re.M)
+    if not m:
+        raise BuildError("callgrind: no totals in its output")
+    return int(m.group(1))
+
+
 def callgrind_profile(harness: Harness, settings: RunSettings, work: Path,
                       function: str = "update", split: bool = False) -> Profile:
     """valgrind --tool=callgrind --toggle-collect=<prefix>_<function> over one closed loop
@@ -68,12 +76,8 @@ def callgrind_profile(harness: Harness, settings: RunSettings, work: Path,
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"callgrind run failed: {proc.stderr.strip()[-500:]}")
-    text = out.read_text()
-    m = re.search(r"^(?:totals|summary):\s+(\d+)", text, re.M)
-    if not m:
-        raise BuildError("callgrind: no totals in its output")
     updates = settings.steps(harness.generated.problem.sample_time)
-    profile = Profile(int(m.group(1)) / updates)
+    profile = Profile(callgrind_total(out) / updates)
     annotate = shutil.which("callgrind_annotate")
     if annotate:
         listing = subprocess.run([annotate, "--inclusive=yes", "--threshold=100", str(out)],

@@ -428,16 +428,15 @@ def replay_cost(folder, t, x, u, root: Path) -> dict:
     at the times t of a closed loop: instructions per update inside <p>_update (callgrind;
     None without valgrind), sizeof the workspace, the .text bytes of the three libraries, and
     whether the replay returned the loop's inputs u (their sum, to the last digit)."""
-    import re
+    import hashlib
     import shutil
     import subprocess
-    from ..build import cmake_build, run_tool
+    from ..build import compile_library, run_tool
+    from .bench import callgrind_total
     p, K = folder.name, len(t)
-    work = Path(root) / "lexicographic-replay" / f"{p}-{abs(hash((str(folder.path), K)))}"
-    cmake_build(Path(folder.path), work / "cmake", {
-        "CMAKE_BUILD_TYPE": "", "CMAKE_C_FLAGS": "-O2 -ffp-contract=off",
-        f"{p.upper()}_WERROR": "ON"}, f"{p}: static libraries")
-    libs = [work / "cmake" / f"lib{p}.a",
+    key = hashlib.sha256(f"{Path(folder.path).resolve()}|{K}".encode()).hexdigest()[:10]
+    work = Path(root) / "lexicographic-replay" / f"{p}-{key}"
+    libs = [compile_library(Path(folder.path), work / "cmake", c_flags="-O2 -ffp-contract=off"),
             work / "cmake" / folder.first.problem.name / f"lib{folder.first.problem.name}.a",
             work / "cmake" / folder.second.problem.name / f"lib{folder.second.problem.name}.a"]
     src = work / "replay.c"
@@ -463,11 +462,9 @@ def replay_cost(folder, t, x, u, root: Path) -> dict:
         proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
                                f"--toggle-collect={p}_update", str(exe)],
                               capture_output=True, text=True)
-        m = re.search(r"^(?:totals|summary):\s+(\d+)", cg.read_text(), re.M) \
-            if proc.returncode == 0 else None
-        if not m:
+        if proc.returncode != 0:
             raise BuildError(f"callgrind on {exe} failed: {proc.stderr.strip()[-300:]}")
-        result["instructions"] = int(m.group(1)) / (K - 1)
+        result["instructions"] = callgrind_total(cg) / (K - 1)
     return result
 
 
