@@ -250,3 +250,33 @@ def test_barrier_log_products_equal_the_sum_of_logs(name, request):
         a = products.barrier_cost(U, None, None, 0.1, 1.0, J=0.0)
         b = logs.barrier_cost(U, None, None, 0.1, 1.0, J=0.0)
         assert math.isfinite(a) and a == pytest.approx(b, rel=1e-12, abs=1e-12)
+
+
+def test_unfrozen_takes_the_cost_curvature_only_where_the_shift_freezes_an_input():
+    """The default's stage curvature: the Gershgorin-shifted Hessian, bit for bit, unless the
+    shift raises an input's own curvature (its bound's included) more than FREEZE_RATIO-fold;
+    then the cost's Hessian on the whole stage (the reactor's feed: an input the model is
+    affine in, with a small cost weight and large cross curvature)."""
+    from codegen.derive.ocp import FREEZE_RATIO, gershgorin_psd, unfrozen
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    v = ca.vertcat(x, u)
+    r, c, sigma = ca.SX.sym("r"), ca.SX.sym("c"), ca.SX.sym("sigma")
+    cost = x ** 2 + r * u ** 2
+    model = c * x * u + 0.5 * x ** 3  # affine in u: its curvature on u only through x
+    C, M = ca.hessian(cost, v)[0], ca.hessian(model, v)[0]
+    shifted = gershgorin_psd(C + M)
+    f = ca.Function("f", [x, r, c, sigma],
+                    [unfrozen(shifted, C, M, ca.vertcat(0, sigma)), shifted, C])
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        xv, rv, cv, sv = rng.normal(), 10.0 ** rng.uniform(-8, 1), rng.normal(), \
+            10.0 ** rng.uniform(-9, 0)
+        out, sh, co = (np.array(o) for o in f(xv, rv, cv, sv))
+        frozen = sh[1, 1] + sv > FREEZE_RATIO * (2 * rv + sv)
+        expected = co if frozen else sh
+        assert np.array_equal(out, expected), (xv, rv, cv, sv, frozen)
+    # both sides of the ratio, where the two curvatures differ
+    out, sh, co = (np.array(o) for o in f(1.0, 1e-8, 1.0, 1e-9))
+    assert not np.array_equal(sh, co) and np.array_equal(out, co)
+    out, sh, co = (np.array(o) for o in f(1.0, 1.0, 1.0, 1e-3))
+    assert not np.array_equal(sh, co) and np.array_equal(out, sh)

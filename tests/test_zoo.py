@@ -70,14 +70,16 @@ def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
 
 
 @pytest.mark.slow
-def test_reactor_with_the_settings_tune_chose_tracks_like_the_oracle(build_root):
-    """The reactor the default loses (docs/vehicles.md) with what `tune` chose for it
-    (docs/tuned/cstr.json): C against Python, the set point under the plant mismatch tracked
-    within 1.25x of the exact NMPC."""
+@pytest.mark.parametrize("settings", ["default", "tuned"])
+def test_reactor_tracks_like_the_oracle(settings, build_root):
+    """The reactor, whose feed the Gershgorin shift froze until the default's stages went
+    Gauss-Newton where it would (docs/cgmres.md), with the default and with what `tune` chose
+    for it (docs/tuned/cstr.json): C against Python, the set point under the plant mismatch
+    tracked within 1.25x of the exact NMPC."""
     tuned = EXAMPLES.parent / "docs" / "tuned" / "cstr.json"
+    chosen = ["--settings", tuned] if settings == "tuned" else []
     proc = cli("verify", EXAMPLES / "cstr.py", "--scenario", "setpoint-mismatch", "--duration",
-               0.1,
-               "--oracle", "--json", "--settings", tuned, build_root=build_root)
+               0.1, "--oracle", "--json", *chosen, build_root=build_root)
     report = json.loads(proc.stdout)
     assert report["passed"], report["failures"]
     assert report["tracked"] and report["max_rel_step_dev"] <= report["tolerance"]

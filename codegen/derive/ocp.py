@@ -553,13 +553,20 @@ class OcpFunctions:
             the constraint terms on `stages` (constraints.stage_curvature: positive
             semidefinite, and along a curved constraint's boundary no stiffer than the cost
             makes it)."""
+            terms = sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
+                         for st in stages if constraints.of_stage(pr, st)),
+                        ca.SX(v.numel(), v.numel()))
             if hessian == "exact":
                 out = gershgorin_psd(ca.hessian(cost + (0 if model is None else model), v)[0])
+                if model is not None:  # a stage whose shift freezes an input: Gauss-Newton
+                    # the inputs' other curvature in the step: bounds, constraints, B'PB
+                    inputs = ca.diag(terms)[nx:] + Sigma \
+                        + ca.diag(ca.mtimes(ca.mtimes(B.T, Pm), B))
+                    out = unfrozen(out, ca.hessian(cost, v)[0], ca.hessian(model, v)[0],
+                                   ca.vertcat(ca.SX(nx, 1), inputs))
             else:
                 out = ca.hessian(cost, v)[0]
-            out = out + sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
-                             for st in stages if constraints.of_stage(pr, st)),
-                            ca.SX(v.numel(), v.numel()))
+            out = out + terms
             if hessian != "blend" or model is None:
                 return out
             # the largest share of the model's curvature that leaves the stage (with the
@@ -729,6 +736,10 @@ def nonzeros(M: ca.SX) -> ca.SX:
 # (invariant to the units of the variables: a congruence keeps the inertia)
 HESSIANS = ("gauss_newton", "exact", "blend")
 BLEND_SHARES = (1.0, 0.25)  # 1, 1/2, 1/4, 1/8 track no more cases; 1 or 1/4 alone, fewer
+# the exact Hessian's stage takes the cost's where the Gershgorin shift raises an input's
+# curvature in the step (Ruu's diagonal) more than this: 10 tracks the zoo and the reactor
+# (docs/cgmres.md); 100 loses a reactor case
+FREEZE_RATIO = 10.0
 BLEND_KEEP = 0.5  # of the convex curvature, at least, in every direction: a bounded step
 
 
@@ -750,6 +761,30 @@ def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
 
     _ldl_sweep(M, pivot, below)
     return ok[0]
+
+
+def unfrozen(shifted: ca.SX, convex: ca.SX, model: ca.SX, other: ca.SX) -> ca.SX:
+    """`shifted` (gershgorin_psd of convex + model), or `convex` on the whole stage where the
+    shift freezes an input: raises the input's curvature in the step (its diagonal entry
+    plus `other`'s: the bound's barrier, the constraints' curvature, B'PB) more than
+    FREEZE_RATIO-fold, so that the step would move it by a small fraction of what the exact
+    curvature allows (the reactor's feed: the model nearly affine in it, a small cost weight,
+    large cross curvature: docs/cgmres.md). Rows whose `other` entry is structurally zero
+    (the states) are not tested. Only the entries the shift or the model's curvature change
+    are selected: where no input is frozen the result is `shifted` to the bit."""
+    n = shifted.size1()
+    frozen = ca.SX(0)
+    for i in range(n):
+        if not other[i].is_zero():
+            own = convex[i, i] + model[i, i] + other[i]
+            frozen = ca.logic_or(frozen, shifted[i, i] + other[i]
+                                 > FREEZE_RATIO * ca.fmax(own, 1e-300))
+    out = ca.SX(shifted)
+    for i in range(n):
+        for j in range(n):
+            if i == j or not model[i, j].is_zero():
+                out[i, j] = ca.if_else(frozen, convex[i, j], shifted[i, j])
+    return out
 
 
 def gershgorin_psd(M: ca.SX) -> ca.SX:

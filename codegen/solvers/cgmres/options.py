@@ -23,7 +23,8 @@ class CGMRESOptions:
                                  kind="integer", minimum=1, c="GN_ITERATIONS")
     hessian: str = setting("gauss_newton", "gauss_newton: the LQ model's curvature, the stage "
                            "cost's Hessian (Gauss-Newton), the Hamiltonian's convexified by "
-                           "the Gershgorin shift (exact), or the cost's plus the largest share "
+                           "the Gershgorin shift, the cost's on a stage where the shift "
+                           "would freeze an input (exact), or the cost's plus the largest share "
                            "of the model's curvature of 1, 1/4, 0 that leaves the "
                            "stage half its convex curvature in every direction (blend)",
                            kind="choice",
