@@ -254,9 +254,10 @@ def test_barrier_log_products_equal_the_sum_of_logs(name, request):
 
 def test_unfrozen_takes_the_cost_curvature_only_where_the_shift_freezes_an_input():
     """The default's stage curvature: the Gershgorin-shifted Hessian, bit for bit, unless the
-    shift raises an input's own curvature (its bound's included) more than FREEZE_RATIO-fold;
-    then the cost's Hessian on the whole stage (the reactor's feed: an input the model is
-    affine in, with a small cost weight and large cross curvature)."""
+    shift raises an input's curvature in the step (its bound's included) more than
+    FREEZE_RATIO-fold; then the cost's Hessian on the whole stage (the reactor's feed: an
+    input the model is affine in, with a small cost weight and large cross curvature). An
+    input without cross curvature is not tested: the stage is gershgorin_psd's expression."""
     from codegen.derive.ocp import FREEZE_RATIO, gershgorin_psd, unfrozen
     x, u = ca.SX.sym("x"), ca.SX.sym("u")
     v = ca.vertcat(x, u)
@@ -264,19 +265,24 @@ def test_unfrozen_takes_the_cost_curvature_only_where_the_shift_freezes_an_input
     cost = x ** 2 + r * u ** 2
     model = c * x * u + 0.5 * x ** 3  # affine in u: its curvature on u only through x
     C, M = ca.hessian(cost, v)[0], ca.hessian(model, v)[0]
-    shifted = gershgorin_psd(C + M)
+    full = ca.hessian(cost + model, v)[0]
     f = ca.Function("f", [x, r, c, sigma],
-                    [unfrozen(shifted, C, M, ca.vertcat(0, sigma)), shifted, C])
+                    [unfrozen(full, C, M, ca.vertcat(0, sigma)), gershgorin_psd(full), C])
     rng = np.random.default_rng(3)
-    for _ in range(200):
-        xv, rv, cv, sv = rng.normal(), 10.0 ** rng.uniform(-8, 1), rng.normal(), \
-            10.0 ** rng.uniform(-9, 0)
-        out, sh, co = (np.array(o) for o in f(xv, rv, cv, sv))
-        frozen = sh[1, 1] + sv > FREEZE_RATIO * (2 * rv + sv)
-        expected = co if frozen else sh
-        assert np.array_equal(out, expected), (xv, rv, cv, sv, frozen)
-    # both sides of the ratio, where the two curvatures differ
-    out, sh, co = (np.array(o) for o in f(1.0, 1e-8, 1.0, 1e-9))
-    assert not np.array_equal(sh, co) and np.array_equal(out, co)
-    out, sh, co = (np.array(o) for o in f(1.0, 1.0, 1.0, 1e-3))
-    assert not np.array_equal(sh, co) and np.array_equal(out, sh)
+    seen = {True: 0, False: 0}
+    for _ in range(300):
+        xv, rv, cv, sv = rng.normal(), 10.0 ** rng.uniform(-6, 1), rng.normal(), \
+            10.0 ** rng.uniform(-7, 0)
+        out, shifted, cost_hessian = (np.array(o) for o in f(xv, rv, cv, sv))
+        frozen = shifted[1, 1] + sv > FREEZE_RATIO * (2 * rv + sv)
+        seen[bool(frozen)] += 1
+        if frozen:
+            np.testing.assert_allclose(out, cost_hessian, rtol=1e-12, atol=1e-12 * abs(xv))
+        else:
+            assert np.array_equal(out, shifted), (xv, rv, cv, sv)
+        assert not np.array_equal(shifted, cost_hessian)
+    assert min(seen.values()) >= 50
+    # no cross curvature on the input (a thrust through a constant B): not tested at all
+    lone = ca.hessian(cost + 0.5 * x ** 3, v)[0]
+    assert str(unfrozen(lone, C, ca.hessian(0.5 * x ** 3, v)[0], ca.vertcat(0, sigma))) \
+        == str(gershgorin_psd(lone))

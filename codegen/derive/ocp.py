@@ -556,14 +556,13 @@ class OcpFunctions:
             terms = sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
                          for st in stages if constraints.of_stage(pr, st)),
                         ca.SX(v.numel(), v.numel()))
-            if hessian == "exact":
-                out = gershgorin_psd(ca.hessian(cost + (0 if model is None else model), v)[0])
-                if model is not None:  # a stage whose shift freezes an input: Gauss-Newton
-                    # the inputs' other curvature in the step: bounds, constraints, B'PB
-                    inputs = ca.diag(terms)[nx:] + Sigma \
-                        + ca.diag(ca.mtimes(ca.mtimes(B.T, Pm), B))
-                    out = unfrozen(out, ca.hessian(cost, v)[0], ca.hessian(model, v)[0],
-                                   ca.vertcat(ca.SX(nx, 1), inputs))
+            if hessian == "exact" and model is None:
+                out = gershgorin_psd(ca.hessian(cost, v)[0])
+            elif hessian == "exact":
+                # the inputs' other curvature in the step: bounds, constraints, B'PB
+                inputs = ca.diag(terms)[nx:] + Sigma + ca.diag(ca.mtimes(ca.mtimes(B.T, Pm), B))
+                out = unfrozen(ca.hessian(cost + model, v)[0], ca.hessian(cost, v)[0],
+                               ca.hessian(model, v)[0], ca.vertcat(ca.SX(nx, 1), inputs))
             else:
                 out = ca.hessian(cost, v)[0]
             out = out + terms
@@ -763,34 +762,46 @@ def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
     return ok[0]
 
 
-def unfrozen(shifted: ca.SX, convex: ca.SX, model: ca.SX, other: ca.SX) -> ca.SX:
-    """`shifted` (gershgorin_psd of convex + model), or `convex` on the whole stage where the
-    shift freezes an input: raises the input's curvature in the step (its diagonal entry
-    plus `other`'s: the bound's barrier, the constraints' curvature, B'PB) more than
-    FREEZE_RATIO-fold, so that the step would move it by a small fraction of what the exact
-    curvature allows (the reactor's feed: the model nearly affine in it, a small cost weight,
-    large cross curvature: docs/cgmres.md). Rows whose `other` entry is structurally zero
-    (the states) are not tested. Only the entries the shift or the model's curvature change
-    are selected: where no input is frozen the result is `shifted` to the bit."""
-    n = shifted.size1()
+def unfrozen(full: ca.SX, convex: ca.SX, model: ca.SX, other: ca.SX) -> ca.SX:
+    """The Gershgorin-shifted stage Hessian `full` (the cost's, `convex`, plus the model's
+    curvature `model`), or the cost's alone on the whole stage where the shift freezes an input: raises
+    the input's curvature in the step (its diagonal entry plus `other`'s: the bound's barrier,
+    the constraints' curvature, B'PB) more than FREEZE_RATIO-fold, so that the step would
+    move it by a small fraction of what the exact curvature allows (the reactor's feed: the
+    model nearly affine in it, a small cost weight, large cross curvature: docs/cgmres.md).
+    Rows whose `other` entry is structurally zero (the states) are not tested, nor inputs
+    without cross curvature (the Falcon's thrusts: its stage is gershgorin_psd's); a frozen
+    stage's entries are 0 where the cost has none, else full - model (the cost's to
+    rounding). By arithmetic, not selects (the smaller code: 1 x, x + 1 s and x - 0 m are x,
+    x + s and x to the bit), so where no input is frozen the result is gershgorin_psd(full)
+    to the bit."""
+    n = full.size1()
+    shift = gershgorin_shift(full)
+    # an input without cross curvature (structurally) is never frozen: its shift only lifts
+    # a negative curvature to zero
+    tested = [i for i in range(n) if not other[i].is_zero()
+              and any(not full[i, j].is_zero() for j in range(n) if j != i)]
+    if not tested:
+        return gershgorin_psd(full)
     frozen = ca.SX(0)
-    for i in range(n):
-        if not other[i].is_zero():
-            own = convex[i, i] + model[i, i] + other[i]
-            frozen = ca.logic_or(frozen, shifted[i, i] + other[i]
-                                 > FREEZE_RATIO * ca.fmax(own, 1e-300))
-    out = ca.SX(shifted)
+    for i in tested:  # an own curvature <= 0 is frozen by any shift
+        frozen = ca.logic_or(frozen, shift[i] > (FREEZE_RATIO - 1) * (full[i, i] + other[i]))
+    keep = 1 - frozen
+    out = ca.SX(full)
     for i in range(n):
         for j in range(n):
-            if i == j or not model[i, j].is_zero():
-                out[i, j] = ca.if_else(frozen, convex[i, j], shifted[i, j])
+            if convex[i, j].is_zero() and (i == j or not model[i, j].is_zero()):
+                entry = (full[i, j] + shift[i] if i == j else full[i, j]) * keep
+            else:
+                entry = full[i, j] + keep * shift[i] if i == j else full[i, j]
+                if not model[i, j].is_zero():
+                    entry = entry - frozen * model[i, j]
+            out[i, j] = entry
     return out
 
 
-def gershgorin_psd(M: ca.SX) -> ca.SX:
-    """M with each diagonal entry raised, where needed, to the sum of the magnitudes off the
-    diagonal of its row: positive semidefinite by Gershgorin's theorem (M itself where it is
-    diagonally dominant, e.g. the constant Hessian of a weighted tracking cost)."""
+def gershgorin_shift(M: ca.SX) -> list:
+    """Per row, how far gershgorin_psd raises the diagonal entry of M."""
     n = M.size1()
     shift = []
     for i in range(n):
@@ -799,7 +810,14 @@ def gershgorin_psd(M: ca.SX) -> ca.SX:
             if j != i:
                 off = off + ca.fabs(M[i, j])
         shift.append(ca.fmax(0, off - M[i, i]))
-    return M + ca.diag(ca.vertcat(*shift))
+    return shift
+
+
+def gershgorin_psd(M: ca.SX) -> ca.SX:
+    """M with each diagonal entry raised, where needed, to the sum of the magnitudes off the
+    diagonal of its row: positive semidefinite by Gershgorin's theorem (M itself where it is
+    diagonally dominant, e.g. the constant Hessian of a weighted tracking cost)."""
+    return M + ca.diag(ca.vertcat(*gershgorin_shift(M)))
 
 
 def pack_upper(M: ca.SX) -> ca.SX:
