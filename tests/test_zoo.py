@@ -69,6 +69,33 @@ def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
     assert np.max(np.abs(x1 - x2)) <= 1e-9 * np.max(np.abs(x1))
 
 
+def test_default_tracks_the_reactor_whatever_the_units_of_its_feed():
+    """The default's freeze guard (a stage takes the cost's curvature where the Gershgorin
+    shift would raise an input's more than tenfold) makes the reactor's closed loop nearly
+    independent of the units its feed is declared in (1/h, 0.01/h, 100/h): the same C_b MSE
+    to 1 %, at the level the set point allows (0.1 h: 6.4e-4; the default before the guard:
+    4.3e-3, 4.4e-2 and 6.4e-4 in those units)."""
+    from dataclasses import replace
+
+    import cstr
+
+    from codegen.check.closed_loop import RunSettings, simulate
+    from codegen.check.metrics import tracking_mse
+    from codegen.derive import OcpFunctions
+    from codegen.solvers import get
+    from codegen.solvers.cgmres.options import PRESETS
+    mse = []
+    for unit in (1.0, 0.01, 100.0):
+        problem = cstr.make_problem(feed_unit=unit)
+        ocp = OcpFunctions(problem)
+        scenario = replace(problem.scenario("setpoint"), duration=0.1)
+        controller = get("cgmres").controller(problem, PRESETS["gauss-newton"], ocp, scenario)
+        run = simulate(problem, controller, RunSettings.from_scenario(problem, scenario), ocp)
+        mse.append(tracking_mse(problem, run)["C_b"])
+    assert max(mse) <= 1.01 * min(mse), mse
+    assert max(mse) < 1e-3, mse
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("settings", ["default", "tuned"])
 def test_reactor_tracks_like_the_oracle(settings, build_root):

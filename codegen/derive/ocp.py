@@ -556,8 +556,10 @@ class OcpFunctions:
             terms = sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
                          for st in stages if constraints.of_stage(pr, st)),
                         ca.SX(v.numel(), v.numel()))
-            if hessian == "exact" and model is None:
-                out = gershgorin_psd(ca.hessian(cost, v)[0])
+            if hessian == "exact" and (model is None or factors):
+                # the chord steps keep the unguarded shift: with the guard they lose 10 more
+                # of the zoo's 110 cases (docs/cgmres.md)
+                out = gershgorin_psd(ca.hessian(cost + (0 if model is None else model), v)[0])
             elif hessian == "exact":
                 # the inputs' other curvature in the step: bounds, constraints, B'PB
                 inputs = ca.diag(terms)[nx:] + Sigma + ca.diag(ca.mtimes(ca.mtimes(B.T, Pm), B))
