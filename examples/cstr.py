@@ -15,9 +15,11 @@ energies and a rate constant (1 nominal; do-mpc's uncertainty ranges are 0.95-1.
 State x = [C_a, C_b, T_R, T_K] (mol/l, mol/l, deg C, deg C), input [F, Q_dot]. The cost tracks
 C_b and regularizes the inputs, scaled to their ranges.
 
-Written after the default settings were fixed, as a test of them: the default preset loses
-this reactor (docs/vehicles.md; why: docs/cgmres.md). Build it with what `nmpc-codegen tune`
-chose: `nmpc-codegen build examples/cstr.py --settings docs/tuned/cstr.json`.
+Written after the default settings were fixed, as a test of them: the default preset lost
+this reactor (the Gershgorin shift froze its feed) until its freeze guard, with which it
+tracks all 15 cases (docs/vehicles.md; why: docs/cgmres.md). What `nmpc-codegen tune` chose
+tracks them at a fifth of the default's instructions: `nmpc-codegen build examples/cstr.py
+--settings docs/tuned/cstr.json`.
 """
 
 import casadi as ca
