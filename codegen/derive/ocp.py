@@ -459,7 +459,9 @@ class OcpFunctions:
         Hessian of the stage Hamiltonian H = l + lambda' Phi (lambda the costate of the next
         stage), made positive semidefinite by the Gershgorin shift (each diagonal entry raised
         to the sum of the magnitudes off the diagonal of its row), so that P stays positive
-        semidefinite whatever the curvature of the model; for "blend" the cost's Hessian plus
+        semidefinite whatever the curvature of the model, except on a stage where the shift
+        would freeze an input, which takes the cost's Hessian (`unfrozen`; not with
+        `factors`, the chord steps'); for "blend" the cost's Hessian plus
         the largest share of BLEND_SHARES of the model's curvature lambda' Phi'' that leaves
         the stage (with diag(Sigma) on the inputs) at least BLEND_KEEP of its convex
         curvature in every direction (0 where none does); in all, the general constraints'
@@ -548,11 +550,11 @@ class OcpFunctions:
 
         def convexified(cost, v, model=None, stages=()):
             """exact: the Gershgorin-shifted Hessian of the Lagrangian of the cost and the
-            model; gauss_newton: the cost's own Hessian; blend: the cost's plus a share of the
-            model's (riccati_backward). Plus the Gauss-Newton curvature of
-            the constraint terms on `stages` (constraints.stage_curvature: positive
-            semidefinite, and along a curved constraint's boundary no stiffer than the cost
-            makes it)."""
+            model, the cost's where the shift would freeze an input; gauss_newton: the
+            cost's own Hessian; blend: the cost's plus a share of the model's
+            (riccati_backward). Plus the Gauss-Newton curvature of the constraint terms on
+            `stages` (constraints.stage_curvature: positive semidefinite, and along a curved
+            constraint's boundary no stiffer than the cost makes it)."""
             terms = sum((constraints.stage_curvature(pr, st, v, self.hard_terms)
                          for st in stages if constraints.of_stage(pr, st)),
                         ca.SX(v.numel(), v.numel()))
@@ -766,11 +768,12 @@ def is_psd(M: ca.SX, rtol: float = 1e-9) -> ca.SX:
 
 def unfrozen(full: ca.SX, convex: ca.SX, model: ca.SX, other: ca.SX) -> ca.SX:
     """The Gershgorin-shifted stage Hessian `full` (the cost's, `convex`, plus the model's
-    curvature `model`), or the cost's alone on the whole stage where the shift freezes an input: raises
-    the input's curvature in the step (its diagonal entry plus `other`'s: the bound's barrier,
-    the constraints' curvature, B'PB) more than FREEZE_RATIO-fold, so that the step would
-    move it by a small fraction of what the exact curvature allows (the reactor's feed: the
-    model nearly affine in it, a small cost weight, large cross curvature: docs/cgmres.md).
+    curvature `model`), or the cost's alone on the whole stage where the shift freezes an
+    input: raises the input's curvature in the step (its diagonal entry plus `other`'s: the
+    bound's barrier, the constraints' curvature, B'PB) more than FREEZE_RATIO-fold, so that
+    the step would move it by a small fraction of what the exact curvature allows (the
+    reactor's feed: the model nearly affine in it, a small cost weight, large cross
+    curvature: docs/cgmres.md).
     Rows whose `other` entry is structurally zero (the states) are not tested, nor inputs
     without cross curvature (the Falcon's thrusts: its stage is gershgorin_psd's); a frozen
     stage's entries are 0 where the cost has none, else full - model (the cost's to
