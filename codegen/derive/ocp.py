@@ -788,9 +788,11 @@ def unfrozen(full: ca.SX, convex: ca.SX, model: ca.SX, other: ca.SX) -> ca.SX:
               and any(not full[i, j].is_zero() for j in range(n) if j != i)]
     if not tested:
         return gershgorin_psd(full)
-    frozen = ca.SX(0)
-    for i in tested:  # an own curvature <= 0 is frozen by any shift
-        frozen = ca.logic_or(frozen, shift[i] > (FREEZE_RATIO - 1) * (full[i, i] + other[i]))
+    # an own curvature <= 0 is frozen by any shift; the count of frozen inputs, not a logical
+    # or (C's || on reals is a float-to-bool conversion, which -Wfloat-conversion refuses)
+    count = sum((shift[i] > (FREEZE_RATIO - 1) * (full[i, i] + other[i]) for i in tested),
+                ca.SX(0))
+    frozen = count > 0 if len(tested) > 1 else count
     keep = 1 - frozen
     out = ca.SX(full)
     for i in range(n):
