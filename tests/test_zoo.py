@@ -37,6 +37,24 @@ def test_zoo_vehicle_matches_python_and_tracks_like_the_oracle(vehicle, preset, 
                                                                    report["oracle_mse"])
 
 
+def _reactor_setpoint(options, feed_unit: float):
+    """The Python reference's closed loop of the reactor's set point over 0.1 h, the feed
+    declared in `feed_unit` 1/h (the same OCP): (problem, run)."""
+    from dataclasses import replace
+
+    import cstr
+
+    from codegen.check.closed_loop import RunSettings, simulate
+    from codegen.derive import OcpFunctions
+    from codegen.solvers import get
+    problem = cstr.make_problem(feed_unit=feed_unit)
+    ocp = OcpFunctions(problem)
+    scenario = replace(problem.scenario("setpoint"), duration=0.1)
+    controller = get("cgmres").controller(problem, options, ocp, scenario)
+    return problem, simulate(problem, controller, RunSettings.from_scenario(problem, scenario),
+                             ocp)
+
+
 @pytest.mark.parametrize("hessian", ["gauss_newton", "blend"])
 def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
     """The Gauss-Newton curvature and the blend (its share of the model's curvature decided
@@ -44,25 +62,18 @@ def test_step_curvature_does_not_depend_on_the_units_of_an_input(hessian):
     to a change of units of an input (the feed of the reactor in 1/h or in 0.01/h: the same
     closed loop), which is why they track the reactor whatever its units; the Gershgorin
     shift of the exact Hessian does not (its cross terms enter the diagonal in the units of
-    the variables: docs/cgmres.md)."""
+    the variables: docs/cgmres.md; the default's freeze guard keeps its closed loop within
+    1 %, the next test)."""
     from dataclasses import replace
 
-    import cstr
     import numpy as np
 
-    from codegen.check.closed_loop import RunSettings, simulate
-    from codegen.derive import OcpFunctions
-    from codegen.solvers import get
     from codegen.solvers.cgmres.options import PRESETS
     options = replace(PRESETS["gauss-newton"], hessian=hessian,
                       mu_band=1e3 if hessian == "blend" else 0.0)  # as blend_hessian.json
     feeds = []
     for unit in (1.0, 0.01):
-        problem = cstr.make_problem(feed_unit=unit)
-        ocp = OcpFunctions(problem)
-        scenario = replace(problem.scenario("setpoint"), duration=0.1)
-        controller = get("cgmres").controller(problem, options, ocp, scenario)
-        run = simulate(problem, controller, RunSettings.from_scenario(problem, scenario), ocp)
+        _, run = _reactor_setpoint(options, unit)
         feeds.append((np.asarray(run.u)[:, 0] * unit, np.asarray(run.x)))
     (u1, x1), (u2, x2) = feeds
     assert np.max(np.abs(u1 - u2)) <= 1e-8 * np.max(np.abs(u1))
@@ -75,23 +86,10 @@ def test_default_tracks_the_reactor_whatever_the_units_of_its_feed():
     independent of the units its feed is declared in (1/h, 0.01/h, 100/h): the same C_b MSE
     to 1 %, at the level the set point allows (0.1 h: 6.4e-4; the default before the guard:
     4.3e-3, 4.4e-2 and 6.4e-4 in those units)."""
-    from dataclasses import replace
-
-    import cstr
-
-    from codegen.check.closed_loop import RunSettings, simulate
     from codegen.check.metrics import tracking_mse
-    from codegen.derive import OcpFunctions
-    from codegen.solvers import get
     from codegen.solvers.cgmres.options import PRESETS
-    mse = []
-    for unit in (1.0, 0.01, 100.0):
-        problem = cstr.make_problem(feed_unit=unit)
-        ocp = OcpFunctions(problem)
-        scenario = replace(problem.scenario("setpoint"), duration=0.1)
-        controller = get("cgmres").controller(problem, PRESETS["gauss-newton"], ocp, scenario)
-        run = simulate(problem, controller, RunSettings.from_scenario(problem, scenario), ocp)
-        mse.append(tracking_mse(problem, run)["C_b"])
+    mse = [tracking_mse(*_reactor_setpoint(PRESETS["gauss-newton"], unit))["C_b"]
+           for unit in (1.0, 0.01, 100.0)]
     assert max(mse) <= 1.01 * min(mse), mse
     assert max(mse) < 1e-3, mse
 
