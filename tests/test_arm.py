@@ -32,13 +32,15 @@ def test_cortex_m_builds_without_heap_or_stdio(falcon, tmp_path):
     assert 0.45 < workspace[True] / workspace[False] < 0.55
 
 
-def test_stagewise_firmware_fits_16_kib(falcon, tmp_path):
-    """Issue 19's flash and RAM budget: the stagewise layout of the default solver, Falcon at
-    N = 10, float, Cortex-M4F -Os: the objects' code at most 16 KiB, the workspace 8 KiB."""
+@pytest.mark.parametrize("extra", [{}, {"stagewise": True}])
+def test_default_firmware_fits_16_kib(falcon, tmp_path, extra):
+    """Issue 19's flash and RAM budget: the default solver, Falcon at N = 10, float,
+    Cortex-M4F -Os (which compiles the folder's looped layout), and the stagewise-only
+    folder: the objects' code at most 16 KiB, the workspace 8 KiB."""
     require(arm_available(), INSTALL["arm-none-eabi-gcc"])
     assert falcon.N == 10
     out = tmp_path / "gen"
-    generate(falcon, out, single_precision=True, stagewise=True)
+    generate(falcon, out, single_precision=True, **extra)
     r = arm_size(out, falcon.name, "cortex-m4f", "-Os", True, tmp_path / "m4f")
     assert r["text"] <= 16384, r
     assert r["workspace_bytes"] <= 8192, r

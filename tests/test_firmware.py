@@ -1,6 +1,7 @@
 """Firmware hygiene of the generated C: sanitizers, memcheck, cppcheck, several solvers in
 one binary, C++ compilation, strict float warnings."""
 
+import re
 import subprocess
 
 import numpy as np
@@ -49,6 +50,34 @@ def test_closed_loops_clean_under_asan_and_ubsan(falcon, unicycle, build_root, c
     if not single:  # no fast-math: the instrumented build still agrees with Python exactly
         py = simulate(pr, gen.controller(), settings, gen.ocp)
         np.testing.assert_array_equal(run.x, py.x)
+
+
+@pytest.mark.parametrize("flags,cmake,layout", [
+    ("-Os -ffp-contract=off", {}, "stage"),                               # chosen by -Os
+    ("-O2 -ffp-contract=off -DFALCON_CGMRES_STAGEWISE=1", {}, "stage"),   # by the macro
+    ("-Os -ffp-contract=off -DFALCON_CGMRES_STAGEWISE=0", {}, "horizon"),
+    ("-O2 -ffp-contract=off", {"FALCON_CGMRES_LAYOUT": "STAGES"}, "stage")])  # by CMake
+def test_default_folder_runs_either_layout_to_the_bit(falcon, build_root, flags, cmake, layout):
+    """A default folder holds both layouts of the passes over the horizon: the build picks
+    the loops over stage functions when optimizing for size (-Os) unless <P>_STAGEWISE (or
+    CMake's <P>_LAYOUT) says otherwise, and each runs the closed loop of the Python
+    reference (and so of the -O2 build) to the bit, its workspace the same size."""
+    gen = generated_for(falcon, "eight", None, build_root)
+    settings = RunSettings.from_scenario(falcon, gen.scenario, duration=4.0)
+    h = build_harness(gen, build_root, c_flags=flags, toolchain=cmake)
+    symbols = subprocess.run(["nm", str(h.executable)], capture_output=True, text=True,
+                             check=True).stdout
+    compiled = {"stage": "falcon_cgmres_stage_lin" in symbols,
+                "horizon": "falcon_cgmres_residual_lin" in symbols}
+    assert compiled == {"stage": layout == "stage", "horizon": layout == "horizon"}, flags
+    work = build_root / "layouts" / re.sub(r"\W+", "_", flags + str(cmake))
+    work.mkdir(parents=True, exist_ok=True)
+    run = h.closed_loop(settings, work)
+    py = simulate(falcon, gen.controller(), settings, gen.ocp)
+    np.testing.assert_array_equal(run.x, py.x)
+    np.testing.assert_array_equal(run.u, py.u)
+    assert h.info()["workspace_bytes"] == build_harness(gen, build_root).info()[
+        "workspace_bytes"]
 
 
 def test_memcheck_clean(falcon, build_root):

@@ -97,8 +97,11 @@ HEADER_REWRITES = (
 )
 
 
-def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> dict[str, str]:
-    """C source and header of `functions` by CasADi's code generator, every symbol prefixed.
+def casadi_sources(functions: list[ca.Function], prefix: str, basename: str,
+                   helpers: str | None = None) -> dict[str, str]:
+    """C source and header of `functions` by CasADi's code generator, every symbol prefixed;
+    CasADi's helper functions (external symbols) by `helpers` (default `prefix`: one name per
+    file of a folder).
 
     The real type is `<prefix>_real` from `<prefix>_config.h`; integers are `int`. Inputs and
     outputs must be dense: the C reads and writes plain arrays (CasADi packs only nonzeros)."""
@@ -111,7 +114,7 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{basename}.c", {
             "with_header": True, "with_export": False, "verbose": False,
-            "prefix": f"{prefix}_", "casadi_real": f"{prefix}_real", "casadi_int": "int",
+            "prefix": f"{helpers or prefix}_", "casadi_real": f"{prefix}_real", "casadi_int": "int",
         })
         cg.add_include(f"{prefix}_config.h", True)
         for fn in functions:
@@ -120,7 +123,8 @@ def casadi_sources(functions: list[ca.Function], prefix: str, basename: str) -> 
         source = Path(tmp, f"{basename}.c").read_text()
         header = Path(tmp, f"{basename}.h").read_text()
     n = len(functions)
-    source, header = strip_metadata(source, header, [fn.name() for fn in functions], prefix)
+    source, header = strip_metadata(source, header, [fn.name() for fn in functions],
+                                    helpers or prefix)
     for rule in SOURCE_REWRITES[:BEFORE_PRECISION]:
         source = rule.apply(source, n)
     source = precision_generic(source, prefix.upper())

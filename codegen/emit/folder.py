@@ -144,8 +144,9 @@ def solver_folder(family, problem, options, ocp, scenario, preset: str,
     solver.c.j2 and the common CMakeLists.txt.j2, and its CasADi model sources; the problem
     hash covers everything that defines them."""
     p = problem.name
-    functions = family.model_functions(problem, options, ocp, scenario)
-    model = casadi_sources(functions, p, f"{p}_model")
+    groups = family.model_files(problem, options, ocp, scenario)
+    functions = [f for _, group, _ in groups for f in group]
+    model = model_sources(groups, p)
     ctx = {**problem_context(problem, family),
            **family.context(problem, options, ocp, scenario, preset),
            "casadi": casadi_work_sizes(functions), "single_precision": single_precision,
@@ -160,9 +161,34 @@ def solver_folder(family, problem, options, ocp, scenario, preset: str,
     files[f"{p}.h"] = render(env, "solver.h.j2", ctx)
     files[f"{p}.c"] = render(env, "solver.c.j2", ctx)
     files["CMakeLists.txt"] = render(env, "CMakeLists.txt.j2",
-                                     {**ctx, "sources": [f"{p}.c", f"{p}_model.c"]})
+                                     {**ctx, "sources": [f"{p}.c"] + [
+                                         f"{p}_{suffix}.c" for suffix, _, _ in groups]})
     files["metadata.json"] = metadata(family.name, p, ctx["problem_hash"], settings, list(files),
                                       interface(problem))
+    return files
+
+
+def model_sources(groups: list[tuple[str, list, str | None]], p: str) -> dict[str, str]:
+    """CasADi's C of each group of model functions (SolverFamily.model_files) in a file of its
+    own; a file with a condition is compiled where it holds (the rest of the file is
+    skipped, an empty translation unit being invalid ISO C), and <p>_model.h includes the
+    other groups' headers, so that it declares every model function."""
+    files: dict[str, str] = {}
+    for suffix, functions, condition in groups:
+        sources = casadi_sources(functions, p, f"{p}_{suffix}",
+                                 None if suffix == "model" else f"{p}_{suffix}")
+        if condition:
+            name = f"{p}_{suffix}.c"
+            sources[name] = (f'#include "{p}_config.h"\n#if {condition}\n{sources[name]}'
+                             f"#else\ntypedef int {p}_{suffix}_not_compiled; "
+                             f"/* ISO C: no empty translation unit */\n#endif\n")
+        files.update(sources)
+    if groups[0][0] != "model":
+        raise UsageError(f"model files: the first must be {p}_model, not {p}_{groups[0][0]}")
+    header = files[f"{p}_model.h"]
+    end = header.rindex("#endif")
+    files[f"{p}_model.h"] = header[:end] + "".join(
+        f'#include "{p}_{suffix}.h"\n' for suffix, _, _ in groups[1:]) + header[end:]
     return files
 
 

@@ -253,8 +253,14 @@ class SolverFamily:
         raise NotImplementedError
 
     def model_functions(self, problem, options, ocp, scenario) -> list:
-        """The CasADi functions generated into <prefix>_model.c."""
+        """The CasADi functions generated into the folder's model sources."""
         raise NotImplementedError
+
+    def model_files(self, problem, options, ocp, scenario) -> list[tuple[str, list, str | None]]:
+        """The model sources: (file suffix, its CasADi functions, the preprocessor condition
+        under which it is compiled, None: always), the first "model" (<prefix>_model.c, whose
+        header declares them all). By default that one file with every model function."""
+        return [("model", self.model_functions(problem, options, ocp, scenario), None)]
 
     def context(self, problem, options, ocp, scenario, preset: str) -> dict:
         """The template context of the solver files (beyond what emit adds)."""

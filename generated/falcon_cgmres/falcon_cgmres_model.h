@@ -12,21 +12,6 @@
 extern "C" {
 #endif
 
-int falcon_cgmres_residual(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
-#define falcon_cgmres_residual_SZ_ARG 6
-#define falcon_cgmres_residual_SZ_RES 1
-#define falcon_cgmres_residual_SZ_IW 0
-#define falcon_cgmres_residual_SZ_W 0
-int falcon_cgmres_cost(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
-#define falcon_cgmres_cost_SZ_ARG 6
-#define falcon_cgmres_cost_SZ_RES 1
-#define falcon_cgmres_cost_SZ_IW 0
-#define falcon_cgmres_cost_SZ_W 0
-int falcon_cgmres_residual_lin(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
-#define falcon_cgmres_residual_lin_SZ_ARG 6
-#define falcon_cgmres_residual_lin_SZ_RES 6
-#define falcon_cgmres_residual_lin_SZ_IW 0
-#define falcon_cgmres_residual_lin_SZ_W 0
 int falcon_cgmres_terminal_hessian(const falcon_cgmres_real** arg, falcon_cgmres_real** res, int* iw, falcon_cgmres_real* w, int mem);
 #define falcon_cgmres_terminal_hessian_SZ_ARG 5
 #define falcon_cgmres_terminal_hessian_SZ_RES 1
@@ -55,4 +40,6 @@ int falcon_cgmres_fallback(const falcon_cgmres_real** arg, falcon_cgmres_real** 
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
+#include "falcon_cgmres_model_horizon.h"
+#include "falcon_cgmres_model_stages.h"
 #endif /* FALCON_CGMRES_FALCON_CGMRES_MODEL_H */

@@ -12,21 +12,6 @@
 extern "C" {
 #endif
 
-int unicycle_residual(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
-#define unicycle_residual_SZ_ARG 6
-#define unicycle_residual_SZ_RES 1
-#define unicycle_residual_SZ_IW 0
-#define unicycle_residual_SZ_W 0
-int unicycle_cost(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
-#define unicycle_cost_SZ_ARG 6
-#define unicycle_cost_SZ_RES 1
-#define unicycle_cost_SZ_IW 0
-#define unicycle_cost_SZ_W 0
-int unicycle_residual_lin(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
-#define unicycle_residual_lin_SZ_ARG 6
-#define unicycle_residual_lin_SZ_RES 6
-#define unicycle_residual_lin_SZ_IW 0
-#define unicycle_residual_lin_SZ_W 0
 int unicycle_terminal_hessian(const unicycle_real** arg, unicycle_real** res, int* iw, unicycle_real* w, int mem);
 #define unicycle_terminal_hessian_SZ_ARG 5
 #define unicycle_terminal_hessian_SZ_RES 1
@@ -50,4 +35,6 @@ int unicycle_reference(const unicycle_real** arg, unicycle_real** res, int* iw, 
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
+#include "unicycle_model_horizon.h"
+#include "unicycle_model_stages.h"
 #endif /* UNICYCLE_UNICYCLE_MODEL_H */

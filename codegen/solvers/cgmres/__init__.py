@@ -142,22 +142,55 @@ class CgmresFamily(SolverFamily):
             ocp.reference(scenario, f"{problem.name}_reference")
         return CGMRESController(problem, options, ocp, ref)
 
+    @staticmethod
+    def layouts(problem, options) -> str:
+        """The layouts of the passes over the horizon a folder holds: "stages" (the option
+        stagewise: C loops over per-stage functions in every build), "horizon" (with general
+        constraints, whose terms are whole-horizon functions), else "both": <P>_STAGEWISE
+        (config.h) chooses when compiling, the loops when optimizing for size (-Os: code
+        that does not grow with N), the whole-horizon functions otherwise (the fewest
+        instructions). Both do the same operations in the same order."""
+        if options.stagewise:
+            return "stages"
+        return "horizon" if problem.general_constraints else "both"
+
     def model_functions(self, problem, options, ocp, scenario) -> list:
+        layouts = self.layouts(problem, options)
+        if layouts != "both":
+            return self._functions(problem, options, ocp, scenario, layouts == "stages")
+        return [f for _, functions, _ in self.model_files(problem, options, ocp, scenario)
+                for f in functions]
+
+    def model_files(self, problem, options, ocp, scenario):
+        if self.layouts(problem, options) != "both":
+            return super().model_files(problem, options, ocp, scenario)
+        horizon = self._functions(problem, options, ocp, scenario, False)
+        stages = self._functions(problem, options, ocp, scenario, True)
+        shared = {f.name() for f in horizon} & {f.name() for f in stages}
+        P = problem.name.upper()
+        return [("model", [f for f in horizon if f.name() in shared], None),
+                ("model_horizon", [f for f in horizon if f.name() not in shared],
+                 f"!{P}_STAGEWISE"),
+                ("model_stages", [f for f in stages if f.name() not in shared],
+                 f"{P}_STAGEWISE")]
+
+    def _functions(self, problem, options, ocp, scenario, stagewise: bool) -> list:
+        """The model functions of one layout (stagewise: the per-stage functions)."""
         gn = options.step == "gauss_newton"
-        if options.stagewise:  # the passes over the horizon as C loops over these
+        if stagewise:  # the passes over the horizon as C loops over these
             functions = [ocp.stage_step, ocp.stage_adjoint, ocp.terminal]
             functions += [ocp.stage_lin] if gn else []
         else:
             functions = [ocp.residual, ocp.cost]
         if gn:
             reuse = options.reuse_factorization
-            if not options.stagewise:
+            if not stagewise:
                 functions.append(ocp.residual_lin)
             functions += [ocp.terminal_hessian(options.hessian),
                           ocp.riccati_backward(options.hessian, reuse), ocp.riccati_forward]
             functions += [ocp.sample_prediction] if options.split_update else []
             if reuse:
-                functions += [] if options.stagewise else [ocp.residual_cost]
+                functions += [] if stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)
             functions += list(ocp.riccati_backward_own(options.hessian, reuse).values())
             if options.init_curvature != options.hessian:  # the init's own sweep
@@ -197,7 +230,7 @@ class CgmresFamily(SolverFamily):
         return {
             "gauss_newton": options.step == "gauss_newton",
             "constraint_pull": self._pulls(options, ocp),
-            "stagewise": options.stagewise,
+            "layouts": self.layouts(problem, options),
             "constraints": ocp.violation is not None,
             "equalities": ocp.has_hard_equalities,
             "state_equalities": ocp.state_equality_rows,

@@ -46,8 +46,10 @@ class CGMRESOptions:
                                  "feedback (the prepared input corrected by the first-stage "
                                  "gain: the latency path)", kind="bool")
     stagewise: bool = setting(False, "the horizon's model functions as per-stage CasADi "
-                              "functions called in a C loop: code size independent of N (else "
-                              "one straight-line function per pass over the horizon: faster)",
+                              "functions called in a C loop in every build: code size "
+                              "independent of N (else the folder holds both layouts, and "
+                              "<P>_STAGEWISE picks when compiling: the loops at -Os, the "
+                              "straight-line functions, fewer instructions, otherwise)",
                               kind="bool")
     line_search: int = setting(0, "gauss_newton: step halvings tried on the barrier cost "
                                "(Armijo), all evaluated (constant time); 0: full steps",
