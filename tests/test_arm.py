@@ -1,6 +1,8 @@
 """ARM: Cortex-M builds without heap or stdio, the harness under qemu-user reproducing the
 x86 closed loop, and constant instruction counts per update."""
 
+import subprocess
+
 import numpy as np
 import pytest
 
@@ -63,6 +65,25 @@ def test_qemu_arm_reproduces_the_x86_closed_loop(falcon, build_root, single):
         np.testing.assert_array_equal(arm.x, x86.x)
     else:
         assert max_rel_dev(arm.x, x86.x) < 1e-6
+    assert np.array_equal(arm.status, x86.status)
+
+
+def test_qemu_arm_size_optimized_default_reproduces_the_x86_closed_loop(falcon, build_root):
+    """The firmware configuration: the default folder in float built for size (-Os, which
+    compiles its looped layout) on 32-bit ARM, against the x86 -O2 build (the straight-line
+    layout): the same closed loop to the bit."""
+    require(armhf_available(), INSTALL["qemu-arm"])
+    gen = generated_for(falcon, "eight", None, build_root, single_precision=True)
+    settings = RunSettings.from_scenario(falcon, gen.scenario, duration=6.0)
+    arm_h = build_arm_harness(gen, build_root, c_flags="-Os -ffp-contract=off")
+    symbols = subprocess.run(["arm-linux-gnueabihf-nm", str(arm_h.executable)],
+                             capture_output=True, text=True, check=True).stdout
+    assert "falcon_cgmres_stage_lin" in symbols and "falcon_cgmres_residual_lin" not in symbols
+    work = build_root / "runs" / "qemu-test" / "size"
+    work.mkdir(parents=True, exist_ok=True)
+    arm, x86 = arm_h.closed_loop(settings, work), run_c(gen, settings, build_root)
+    np.testing.assert_array_equal(arm.x, x86.x)
+    np.testing.assert_array_equal(arm.u, x86.u)
     assert np.array_equal(arm.status, x86.status)
 
 

@@ -181,12 +181,13 @@ def armhf_available() -> str | None:
     return None
 
 
-def build_arm_harness(generated: Generated, build_root: Path) -> Harness:
+def build_arm_harness(generated: Generated, build_root: Path,
+                      c_flags: str = REPRODUCIBLE_FLAGS) -> Harness:
     """The harness for 32-bit ARM Linux (hard float), run under qemu-user."""
     why = armhf_available()
     if why:
         raise BuildError(why)
-    h = build_harness(generated, build_root, toolchain=ARMHF)
+    h = build_harness(generated, build_root, c_flags=c_flags, toolchain=ARMHF)
     return Harness(h.executable, generated, ("qemu-arm", "-L", ARMHF_SYSROOT))
 
 
