@@ -190,12 +190,6 @@ def _equality_preset():
     prepare(ocp, preset="robust")
 
 
-def _stagewise_constrained():
-    ocp = tiny()
-    ocp.constrain(ocp.x_sym[1], upper=1.0, name="speed")
-    prepare(ocp, stagewise=True)
-
-
 def _scales():
     ocp = tiny()
     ocp.input("b", -500.0, 500.0)
@@ -347,8 +341,6 @@ CASES = [
     ("option-reuse-continuation", "a factorization reused by a step that has none",
      lambda: prepare(tiny(), step="continuation", reuse_factorization=True),
      ["reuse_factorization", "gauss_newton"]),
-    ("option-stagewise-constraints", "the stagewise layout with general constraints",
-     lambda: _stagewise_constrained(), ["stagewise", "general constraints"]),
     ("option-recovery", "an unknown recovery", lambda: prepare(tiny(), recovery="reboot"),
      ["recovery = 'reboot'"]),
     ("output-unwritable", "an output folder that cannot be written", _unwritable,

@@ -487,3 +487,24 @@ def test_verify_json_reports_the_violation_beside_the_oracle(build_root):
     assert {"mse", "oracle_mse", "max_constraint_violation"} <= set(report)
     assert 0.0 <= report["max_constraint_violation"] < 5e-3  # m/s, the limits hold
     assert report["oracle_max_constraint_violation"] < 5e-3
+
+
+@pytest.mark.parametrize("example,preset", [
+    (None, None), (None, "robust"), (None, "dissertation"),  # the cart: path, first, terminal
+    ("falcon_lane", None),               # a hard state equality of degree two (own stages)
+    ("falcon_terminal_position", None),  # terminal equalities
+    ("unicycle_obstacle_soft", None)])   # a soft path constraint
+def test_looped_layout_takes_every_constraint_as_the_python_reference(build_root, example,
+                                                                     preset):
+    """The looped layout (the option stagewise; what -Os builds compile) with general
+    constraints: stage 0's own functions for the first-stage terms, the hard equalities'
+    merit from the passes' states: the same closed loop as the Python reference of the
+    whole-horizon functions, to the bit."""
+    from conftest import ROOT
+    from codegen.problem import load_problem
+    pr = cart("c_cart_loops") if example is None else \
+        load_problem(ROOT / "examples" / f"{example}.py")
+    pr.solver_options["stagewise"] = True
+    report = verify(pr, preset=preset, root=build_root, duration=3.0)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] == 0.0 and report["max_rel_state_dev"] == 0.0

@@ -168,21 +168,24 @@ def test_generated_code_compiles_as_cpp(tmp_path):
 
 
 @pytest.mark.parametrize("cc", compilers())
-@pytest.mark.parametrize("example", ["falcon_cgmres", "unicycle_cgmres"])
+@pytest.mark.parametrize("example", ["falcon_cgmres", "unicycle_cgmres", "falcon_speed_limit",
+                                     "falcon_lane"])
 def test_float_build_has_no_double_arithmetic(tmp_path, cc, example):
     """`--float`: float type, float math and float literals everywhere, CasADi's model
-    functions included: -Wdouble-promotion -Wfloat-conversion find no double."""
+    functions included (with the constraints' selects), in both layouts (-O2 and -Os):
+    -Wdouble-promotion -Wfloat-conversion find no double."""
     out = tmp_path / "f32"
     problem = load_problem(ROOT / "examples" / f"{example}.py")
     generate(problem, out, single_precision=True)
     config = (out / f"{problem.name}_config.h").read_text()
     assert "#define " + problem.name.upper() + "_SINGLE_PRECISION" in config
-    for c in sorted(out.glob("*.c")):
-        proc = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic",
-                               "-Wdouble-promotion", "-Wfloat-conversion", "-Werror",
-                               "-I", str(out), "-c", str(c), "-o", str(tmp_path / "x.o")],
-                              capture_output=True, text=True)
-        assert proc.returncode == 0, proc.stderr
+    for opt in ("-O2", "-Os"):
+        for c in sorted(out.glob("*.c")):
+            proc = subprocess.run([cc, "-std=c99", opt, "-Wall", "-Wextra", "-Wpedantic",
+                                   "-Wdouble-promotion", "-Wfloat-conversion", "-Werror",
+                                   "-I", str(out), "-c", str(c), "-o", str(tmp_path / "x.o")],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 0, (opt, proc.stderr)
 
 
 @pytest.mark.parametrize("example,scenario", [

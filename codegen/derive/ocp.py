@@ -205,45 +205,85 @@ class OcpFunctions:
     def stage_step(self) -> ca.Function:
         """(x, u, p, dtau, params, weights) -> (x_next, l): one stage of the prediction and its
         cost (the terms the whole-horizon functions sum as J = g + sum dtau l_i)."""
-        pr = self.problem
-        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
-        dtau = ca.SX.sym("dtau")
-        fwd, _, _, ell, _ = self._stage_functions
-        return ca.Function(f"{pr.name}_stage_step", [x, u, p, dtau, th, w],
-                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w))],
-                           ["x", "u", "p", "dtau", "params", "weights"], ["x_next", "l"],
-                           {"cse": True})
+        return self._stage_step(False)
 
     @cached_property
     def stage_lin(self) -> ca.Function:
         """(x, u, p, dtau, params, weights) -> (x_next, l, A_nz, B_nz): stage_step with the
         stage's Jacobians (the stage of residual_lin's forward pass)."""
-        pr = self.problem
-        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
-        dtau = ca.SX.sym("dtau")
-        fwd, _, _, ell, _ = self._stage_functions
-        d, _, A, B = self._linear_stage
-        jac = ca.Function("stage_jacobians", [x, u, p, d, th], [nonzeros(A), nonzeros(B)])
-        a, b = jac(x, u, p, dtau, th)
-        return ca.Function(f"{pr.name}_stage_lin", [x, u, p, dtau, th, w],
-                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w)),
-                            ca.densify(a), ca.densify(b)],
-                           ["x", "u", "p", "dtau", "params", "weights"],
-                           ["x_next", "l", "A", "B"], {"cse": True})
+        return self._stage_lin(False)
 
     @cached_property
     def stage_adjoint(self) -> ca.Function:
         """(x, u, lam_next, p, dtau, params, weights) -> (lam, F): one stage of the costate
         recursion and its H_u (the stage of the residual's backward pass)."""
+        return self._stage_adjoint(False)
+
+    @cached_property
+    def first_stage_loops(self) -> list[ca.Function]:
+        """stage_step, stage_lin and stage_adjoint of stage 0 where first-stage constraints add
+        to its cost (named ..._first), else none."""
+        if self.first_stage_cost is None:
+            return []
+        return [self._stage_step(True), self._stage_lin(True), self._stage_adjoint(True)]
+
+    def _stage_step(self, first: bool) -> ca.Function:
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        fwd = self._stage_functions[0]
+        ell = self.stage(0 if first else 1)[1]
+        return ca.Function(f"{pr.name}_stage_step{'_first' if first else ''}",
+                           [x, u, p, dtau, th, w],
+                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w))],
+                           ["x", "u", "p", "dtau", "params", "weights"], ["x_next", "l"],
+                           {"cse": True})
+
+    def _stage_lin(self, first: bool) -> ca.Function:
+        pr = self.problem
+        x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
+        dtau = ca.SX.sym("dtau")
+        fwd = self._stage_functions[0]
+        ell = self.stage(0 if first else 1)[1]
+        d, _, A, B = self._linear_stage
+        jac = ca.Function("stage_jacobians", [x, u, p, d, th], [nonzeros(A), nonzeros(B)])
+        a, b = jac(x, u, p, dtau, th)
+        return ca.Function(f"{pr.name}_stage_lin{'_first' if first else ''}",
+                           [x, u, p, dtau, th, w],
+                           [ca.densify(fwd(x, u, p, dtau, th)), ca.densify(ell(x, u, p, th, w)),
+                            ca.densify(a), ca.densify(b)],
+                           ["x", "u", "p", "dtau", "params", "weights"],
+                           ["x_next", "l", "A", "B"], {"cse": True})
+
+    def _stage_adjoint(self, first: bool) -> ca.Function:
         pr = self.problem
         x, u, p, th, w = pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym, pr.weight_sym
         dtau, lam = ca.SX.sym("dtau"), ca.SX.sym("lam", pr.nx)
-        adj = self._stage_functions[1]
+        adj = self.stage(0 if first else 1)[0]
         lam_new, F = adj(x, u, lam, p, dtau, th, w)
-        return ca.Function(f"{pr.name}_stage_adjoint", [x, u, lam, p, dtau, th, w],
+        return ca.Function(f"{pr.name}_stage_adjoint{'_first' if first else ''}",
+                           [x, u, lam, p, dtau, th, w],
                            [ca.densify(lam_new), ca.densify(F)],
                            ["x", "u", "lam_next", "p", "dtau", "params", "weights"],
                            ["lam", "F"], {"cse": True})
+
+    @cached_property
+    def equality_merit(self) -> ca.Function | None:
+        """(X, U, P, dtau, params) -> (M, E): the hard equalities' L1 merit E of a plan (its
+        states x_0..x_N and inputs) and M = dtau E, the term the whole-horizon cost and
+        residual_lin add to J (the stagewise layout's share of them; M = 0 without the
+        merit); None without hard equalities."""
+        if not self.has_hard_equalities:
+            return None
+        pr = self.problem
+        U, _, P, dtau, th, _ = self._horizon_symbols
+        X = ca.SX.sym("X", pr.nx * (self.N + 1))
+        xs = [X[pr.nx * i: pr.nx * (i + 1)] for i in range(self.N + 1)]
+        us, ps = self.blocks(U, P)
+        E = constraints.equality_l1(pr, xs, us, ps, th)
+        return ca.Function(f"{pr.name}_equality_merit", [X, U, P, dtau, th],
+                           [ca.densify(dtau * E if self.merit else ca.SX(0)), ca.densify(E)],
+                           ["X", "U", "P", "dtau", "params"], ["M", "E"], {"cse": True})
 
     @cached_property
     def terminal(self) -> ca.Function:

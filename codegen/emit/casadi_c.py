@@ -76,6 +76,13 @@ SOURCE_REWRITES = (
               f"  return isnan(y) ? x : (x {op} y ? x : y);\n#endif\n",
               lambda text, n, f=f: 1 if f"casadi_{f}(casadi_real x" in text else 0, exact=True)
       for f, op in (("fmax", ">"), ("fmin", "<"))),
+    # Logical not and if_else_zero of a real as comparisons with zero: the same values (NaN
+    # is true in both), without the real-to-bool conversion -Wfloat-conversion refuses
+    # (clang) in the float build of a constrained problem.
+    Rewrite("logical not as a comparison", r"=\(!(a\d+)\);", r"=(\1==0);",
+            lambda text, n: 0),
+    Rewrite("if_else_zero as a comparison", r"=\((a\d+)\?(\w+):0\);", r"=(\1!=0?\2:0);",
+            lambda text, n: 0),
     # Branch-free sign: the same values (sign(-0) is +0, which only meets products and sums),
     # and an instruction count that does not depend on the data (constant-time updates).
     Rewrite("branch-free sign", "{ return x<0 ? -1 : x>0 ? 1 : x;}",

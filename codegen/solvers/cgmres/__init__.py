@@ -145,14 +145,11 @@ class CgmresFamily(SolverFamily):
     @staticmethod
     def layouts(problem, options) -> str:
         """The layouts of the passes over the horizon a folder holds: "stages" (the option
-        stagewise: C loops over per-stage functions in every build), "horizon" (with general
-        constraints, whose terms are whole-horizon functions), else "both": <P>_STAGEWISE
+        stagewise: C loops over per-stage functions in every build), else "both": <P>_STAGEWISE
         (config.h) chooses when compiling, the loops when optimizing for size (-Os: code
         that does not grow with N), the whole-horizon functions otherwise (the fewest
         instructions). Both do the same operations in the same order."""
-        if options.stagewise:
-            return "stages"
-        return "horizon" if problem.general_constraints else "both"
+        return "stages" if options.stagewise else "both"
 
     def model_functions(self, problem, options, ocp, scenario) -> list:
         layouts = self.layouts(problem, options)
@@ -180,6 +177,10 @@ class CgmresFamily(SolverFamily):
         if stagewise:  # the passes over the horizon as C loops over these
             functions = [ocp.stage_step, ocp.stage_adjoint, ocp.terminal]
             functions += [ocp.stage_lin] if gn else []
+            # stage 0's own where first-stage constraints add to its cost (stage_lin_first
+            # only for the Newton step), the hard equalities' merit of the cost
+            functions += [f for f in ocp.first_stage_loops if gn or "_stage_lin" not in f.name()]
+            functions += [ocp.equality_merit] if ocp.equality_merit is not None else []
         else:
             functions = [ocp.residual, ocp.cost]
         if gn:
@@ -233,6 +234,7 @@ class CgmresFamily(SolverFamily):
             "layouts": self.layouts(problem, options),
             "constraints": ocp.violation is not None,
             "equalities": ocp.has_hard_equalities,
+            "first_stage": ocp.first_stage_cost is not None,
             "state_equalities": ocp.state_equality_rows,
             "init_sweep": gn and options.init_curvature != options.hessian,
             "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,

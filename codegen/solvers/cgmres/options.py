@@ -134,9 +134,6 @@ class CGMRESOptions:
         if 0.0 < self.mu_band < 1.0:
             raise ProblemError(f"solver option mu_band = {self.mu_band}: 0 (off) or at least 1 "
                                "(the band [1/mu_band, mu_band] around gamma / w)")
-        if self.stagewise and problem.general_constraints:
-            raise ProblemError("solver option stagewise: not with general constraints (their "
-                               "terms and violations are whole-horizon functions)")
         for inp in problem.input_specs:
             width = inp.upper - inp.lower
             if math.isfinite(width) and self.fd_step > 1e-3 * width:
