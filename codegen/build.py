@@ -222,7 +222,7 @@ def generate_lexicographic(decl, out: str | Path, force: bool = False):
     files = casadi_sources([fn], name, f"{name}_objectives")
     ctx = {"p": name, "P": name.upper(), "a": primary.name, "A": primary.name.upper(),
            "b": weighted.name, "B": weighted.name.upper(), "pd": pd, "version": __version__,
-           "casadi": casadi_work_sizes([fn]), "single_precision": False,
+           "casadi": casadi_work_sizes([fn], files), "single_precision": False,
            **{k: v for k, v in asdict(settings).items()
               if k not in ("first_iterations", "second_iterations")}}
     digest = problem_hash({"objectives": files, "context": {k: str(v) for k, v in ctx.items()},

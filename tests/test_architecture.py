@@ -367,3 +367,24 @@ def test_casadis_metadata_functions_are_removed_and_must_be_found(falcon):
     assert "casadi_s0" not in files["falcon_cgmres_model.c"]  # the sparsity patterns they used
     with pytest.raises(BuildError, match="no definition of p_"):
         strip_metadata("int p_f_n_out(void) { return 1;}\n", "", ["p_f"], "p")
+
+
+@pytest.mark.fast
+def test_work_array_is_sized_only_where_casadis_c_uses_it(falcon):
+    """SX functions keep their work in C locals (sz_w counts them): the workspace's work array
+    shrinks to one real. An MX function's C indexes the array and passes parts of it on: it
+    keeps sz_w."""
+    import casadi as ca
+    from codegen.derive import OcpFunctions
+    from codegen.emit.casadi_c import casadi_sources, casadi_work_sizes, uses_work_array
+    ocp = OcpFunctions(falcon)
+    sx = [ocp.residual_lin, ocp.riccati_backward("exact")]
+    files = casadi_sources(sx, "falcon_cgmres", "falcon_cgmres_model")
+    assert not uses_work_array(files["falcon_cgmres_model.c"])
+    assert casadi_work_sizes(sx)["w"] > 100 and casadi_work_sizes(sx, files)["w"] == 1
+    x = ca.MX.sym("x", 3)
+    inner = ca.Function("inner", [x], [ca.sin(x) * 2])
+    mx = ca.Function("outer", [x], [inner(x) + ca.mtimes(ca.DM.ones(3, 3), inner(x * x))])
+    mx_files = casadi_sources([mx], "t", "t_model")
+    assert uses_work_array(mx_files["t_model.c"])
+    assert casadi_work_sizes([mx], mx_files)["w"] == mx.sz_w() > 1

@@ -211,11 +211,28 @@ def precision_generic(source: str, P: str) -> str:
     return "".join(out)
 
 
-def casadi_work_sizes(functions: list[ca.Function]) -> dict[str, int]:
-    """Work-array sizes shared by all functions (each called with the same arrays)."""
-    return {
+def casadi_work_sizes(functions: list[ca.Function],
+                      sources: dict[str, str] | None = None) -> dict[str, int]:
+    """Work-array sizes shared by all functions (each called with the same arrays). With
+    `sources`, the C CasADi generated for them: where none of it touches the real work array
+    (SX functions keep their work in local variables; sz_w counts those), its size is 1."""
+    sizes = {
         "arg": max(1, max(f.sz_arg() for f in functions)),
         "res": max(1, max(f.sz_res() for f in functions)),
         "iw": max(1, max(f.sz_iw() for f in functions)),
         "w": max(1, max(f.sz_w() for f in functions)),
     }
+    if sources is not None and not any(uses_work_array(text) for name, text in sources.items()
+                                       if name.endswith(".c")):
+        sizes["w"] = 1
+    return sizes
+
+
+def uses_work_array(source: str) -> bool:
+    """Whether CasADi's C reads or writes its real work array `w` (an MX function's, or a call
+    that passes part of it on), beyond the parameter declarations, the (void)w casts and the
+    wrappers that hand it to their casadi_fN."""
+    body = re.sub(r"\bcasadi_real\*\s*w\b", "", source)
+    body = re.sub(r"return casadi_f\d+\(arg, res, iw, w, mem\);", "", body)
+    body = body.replace("(void)w;", "")
+    return re.search(r"(?<![\w>.])w\s*(\[|\+|,|\))", body) is not None

@@ -149,7 +149,7 @@ def solver_folder(family, problem, options, ocp, scenario, preset: str,
     model = model_sources(groups, p)
     ctx = {**problem_context(problem, family),
            **family.context(problem, options, ocp, scenario, preset),
-           "casadi": casadi_work_sizes(functions), "single_precision": single_precision,
+           "casadi": casadi_work_sizes(functions, model), "single_precision": single_precision,
            "family": family.name}
     settings = family.metadata_settings(problem, options, scenario, preset, single_precision)
     ctx["problem_hash"] = problem_hash({

@@ -33,7 +33,7 @@ def planner_folder(pp: PlanningProblem) -> dict[str, str]:
         "C": pp.C.ravel().tolist(), "E_prev": pp.E_prev.ravel().tolist(),
         "fit": pp.fit.ravel().tolist(), "B_shift": pp.B_shift.ravel().tolist(),
         "reach": [int(v) for v in pp.reach], "poly": pp.poly.ravel().tolist(),
-        "casadi": casadi_work_sizes([fn]), "flags": flags_of(FLAGS),
+        "casadi": casadi_work_sizes([fn], functions), "flags": flags_of(FLAGS),
     }
     settings = {k: getattr(pl, k) for k in ("order", "knots", "multiplicity", "sensing_range",
                                             "samples", "tolerance", "quadrature",
