@@ -173,6 +173,8 @@ def model_sources(groups: list[tuple[str, list, str | None]], p: str) -> dict[st
     own; a file with a condition is compiled where it holds (the rest of the file is
     skipped, an empty translation unit being invalid ISO C), and <p>_model.h includes the
     other groups' headers, so that it declares every model function."""
+    if groups[0][0] != "model":
+        raise UsageError(f"model files: the first must be {p}_model, not {p}_{groups[0][0]}")
     files: dict[str, str] = {}
     for suffix, functions, condition in groups:
         sources = casadi_sources(functions, p, f"{p}_{suffix}",
@@ -183,8 +185,6 @@ def model_sources(groups: list[tuple[str, list, str | None]], p: str) -> dict[st
                              f"#else\ntypedef int {p}_{suffix}_not_compiled; "
                              f"/* ISO C: no empty translation unit */\n#endif\n")
         files.update(sources)
-    if groups[0][0] != "model":
-        raise UsageError(f"model files: the first must be {p}_model, not {p}_{groups[0][0]}")
     header = files[f"{p}_model.h"]
     end = header.rindex("#endif")
     files[f"{p}_model.h"] = header[:end] + "".join(

@@ -98,6 +98,7 @@ class CgmresFamily(SolverFamily):
 
     def calls_per_update(self, problem, options):
         p, N = problem.name, problem.N
+        ocp = OcpFunctions(problem)
         calls = {f"{p}_reference": 1} if problem.reference_mode == "compiled" else {}
         if options.step == "gauss_newton":
             gn = options.gn_iterations
@@ -108,7 +109,7 @@ class CgmresFamily(SolverFamily):
             if gn > full:
                 calls.update({f"{p}_residual_cost": gn - full,
                               f"{p}_riccati_backward_vector": (gn - full) * N})
-            for suffix in OcpFunctions(problem).riccati_stages.values():  # their own functions
+            for suffix in ocp.riccati_stages.values():  # their own functions
                 calls[f"{p}_riccati_backward"] -= full
                 calls[f"{p}_riccati_backward_{suffix}"] = full
         else:
@@ -126,6 +127,14 @@ class CgmresFamily(SolverFamily):
                     out[f"{p}_terminal"] = out.get(f"{p}_terminal", 0) + count
                     if adj:
                         out[f"{p}_stage_adjoint"] = out.get(f"{p}_stage_adjoint", 0) + count * N
+                    if fwd and ocp.equality_merit is not None:  # from the pass's states
+                        out[f"{p}_equality_merit"] = out.get(f"{p}_equality_merit", 0) + count
+            for f in ocp.first_stage_loops:  # stage 0 of each pass calls its own
+                base = f.name().removesuffix("_first")
+                passes = out.get(base, 0) // N
+                if passes:
+                    out[base] -= passes
+                    out[f.name()] = passes
             calls = out
         if problem.general_constraints:
             calls[f"{p}_violation"] = 1
@@ -152,14 +161,13 @@ class CgmresFamily(SolverFamily):
         return "stages" if options.stagewise else "both"
 
     def model_functions(self, problem, options, ocp, scenario) -> list:
-        layouts = self.layouts(problem, options)
-        if layouts != "both":
-            return self._functions(problem, options, ocp, scenario, layouts == "stages")
+        if options.stagewise:
+            return self._functions(problem, options, ocp, scenario, True)
         return [f for _, functions, _ in self.model_files(problem, options, ocp, scenario)
                 for f in functions]
 
     def model_files(self, problem, options, ocp, scenario):
-        if self.layouts(problem, options) != "both":
+        if options.stagewise:
             return super().model_files(problem, options, ocp, scenario)
         horizon = self._functions(problem, options, ocp, scenario, False)
         stages = self._functions(problem, options, ocp, scenario, True)
