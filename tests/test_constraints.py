@@ -492,6 +492,7 @@ def test_verify_json_reports_the_violation_beside_the_oracle(build_root):
 @pytest.mark.parametrize("example,preset", [
     (None, None), (None, "robust"), (None, "dissertation"),  # the cart: path, first, terminal
     ("falcon_lane", None),               # a hard state equality of degree two (own stages)
+    ("falcon_lane", "gauss-newton-chord"),  # and its rows in the chord steps
     ("falcon_terminal_position", None),  # terminal equalities
     ("unicycle_obstacle_soft", None)])   # a soft path constraint
 def test_looped_layout_takes_every_constraint_as_the_python_reference(build_root, example,

@@ -146,9 +146,12 @@ def test_falcon_lane_of_relative_degree_two_tracks_like_the_exact_nmpc(build_roo
     assert report["predicted_violation"]["max"] < 1e-5
 
 
-@pytest.mark.parametrize("kind", ["mixed", "terminal"])
-def test_hard_equality_compiles_warning_free(tmp_path, kind):
-    gen = generate(linear_cart(kind, bounded=True), tmp_path / "gen", solver="cgmres")
+@pytest.mark.parametrize("kind,preset", [("mixed", None), ("terminal", None),
+                                         ("terminal", "gauss-newton-chord"),
+                                         ("hold", "gauss-newton-chord")])
+def test_hard_equality_compiles_warning_free(tmp_path, kind, preset):
+    gen = generate(linear_cart(kind, bounded=True), tmp_path / "gen", solver="cgmres",
+                   preset=preset)
     for cc in compilers():
         _compile(gen.path, cc)
     _compile(gen.path, compilers()[0], [f"-DEQ_{kind.upper()}_SINGLE_PRECISION"])
@@ -217,10 +220,71 @@ def test_mixed_equality_and_inequality_entries_are_refused():
         generate(pr, "/tmp/never-written", solver="cgmres")
 
 
-@pytest.mark.parametrize("preset", ["robust", "dissertation", "gauss-newton-chord"])
+@pytest.mark.parametrize("preset", ["robust", "dissertation"])
 def test_steps_without_the_constrained_sweep_refuse_hard_equalities(preset):
     with pytest.raises(ProblemError, match="'tie'.*Riccati sweep.*soft with a weight"):
         generate(linear_cart("mixed"), "/tmp/never-written", solver="cgmres", preset=preset)
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("kind,horizon", [("mixed", 6), ("first", 6), ("terminal", 6),
+                                          ("terminal", 1), ("dock", 6), ("dock", 2),
+                                          ("hold", 6)])
+def test_chord_vector_step_is_the_full_steps_vector_part(kind, horizon):
+    """riccati_backward_vector (the chord steps') with the factors a full backward step
+    returns, its right-hand side and the rows' values at the same point gives that step's
+    p and k (the rows' multipliers eliminated the same way), on every stage function: the
+    shared one and each stage's own (own rows, the first stage's terms)."""
+    pr = linear_cart(kind, bounded=True, horizon=horizon)
+    ocp = OcpFunctions(pr)
+    rng = np.random.default_rng(7)
+    vectors = {None: ocp.riccati_backward_vector, **ocp.riccati_backward_vector_own}
+    fulls = {None: ocp.riccati_backward("exact", True),
+             **ocp.riccati_backward_own("exact", True)}
+    assert set(vectors) == set(fulls)
+    for stage, full in fulls.items():
+        args = {name: rng.uniform(-1.0, 1.0, full.numel_in(name)) for name in full.name_in()}
+        args["Sigma"] = rng.uniform(0.5, 1.0, pr.nu)
+        args["P_next"] = np.array(ocp.terminal_hessian("gauss_newton")(
+            args["x"], args["p"], [], [], 0.1)).ravel()  # a positive semidefinite P
+        args["dtau"] = np.array([0.1])
+        out = full.call(args)
+        assert out["EF"].numel() == ocp.equality_factor_size(stage)
+        vec = vectors[stage].call({**{k: v for k, v in args.items()
+                                      if k in vectors[stage].name_in()},
+                                   "K": out["K"], "LD": out["LD"], "EF": out["EF"]})
+        assert np.allclose(np.array(vec["pv"]), np.array(out["pv"]), rtol=1e-10, atol=1e-12)
+        assert np.allclose(np.array(vec["k"]), np.array(out["k"]), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind,horizon,bounded", [("mixed", 6, True), ("terminal", 6, True),
+                                                  ("dock", 6, True), ("hold", 6, False)])
+def test_chord_steps_keep_hard_equalities_c_agrees_with_python(build_root, kind, horizon,
+                                                               bounded):
+    """gauss-newton-chord with hard equalities: the chord steps' vector sweep with each
+    stage's rows (own stages, rows two stages ahead) in the C, replay and closed loop
+    against the Python reference."""
+    report = verify(linear_cart(kind, bounded=bounded, horizon=horizon, target=0.2),
+                    preset="gauss-newton-chord", root=build_root)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    assert report["closed_loop_checked"]
+
+
+def test_chord_steps_hold_the_falcon_lane_like_the_exact_nmpc(build_root):
+    """examples/falcon_lane.py under gauss-newton-chord (its second Newton step a chord step
+    on the first's factors, the rows' values new): C against Python, MSE within 1.25x of
+    IPOPT's, the lane on the solver's predictions to the chord step's residue."""
+    pr = load_problem(EXAMPLES / "falcon_lane.py")
+    report = verify(pr, scenario="sine-on-lane", preset="gauss-newton-chord",
+                    root=build_root, oracle="barrier", duration=15.0)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    assert report["status_counts"]["diverged"] == 0
+    for out in ("X", "Y"):
+        assert report["mse"][out] <= 1.25 * report["oracle_mse"][out]
+    assert report["predicted_violation"]["median"] < 1e-6
+    assert report["predicted_violation"]["max"] < 1e-4
 
 
 @pytest.mark.fast
@@ -228,7 +292,7 @@ def test_tune_searches_only_steps_that_keep_hard_equalities():
     pr = linear_cart("mixed", bounded=True)
     fam = solver_family("cgmres")
     candidates = fam.tune_candidates(pr)
-    assert candidates and all(preset == "gauss-newton" and not o.get("reuse_factorization")
-                              for preset, o in candidates)
+    assert candidates and all(preset == "gauss-newton" for preset, o in candidates)
+    assert any(o.get("reuse_factorization") for _, o in candidates)  # the chord steps too
     for preset, o in candidates:  # each one builds
         fam.options_for(pr, preset, **o)

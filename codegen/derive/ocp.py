@@ -571,6 +571,44 @@ class OcpFunctions:
                                                                            prefix)
         return cache[hessian, factors, prefix]
 
+    def _equality_rows(self, i, x_ahead, p_ahead, dtau, A, B):
+        """(Cx, Cu, c) of the hard equalities on stage i (stage_equalities) in the problem's
+        x, u, ref, params: a mixed one by its own Jacobians, one on states of degree k at
+        x_{i+k} as a function of x_{i+1} = x_ahead (k - 1 model steps on, p_ahead the
+        references ref_{i+1}..), by its Jacobian at x_{i+1} times A and B."""
+        pr = self.problem
+        x, u, th = pr.x_sym, pr.u_sym, pr.param_sym
+        mixed, state = self.stage_equalities(i)
+        Cx, Cu, vals = [], [], []
+        for c in mixed:
+            g = c.expr - ca.DM(list(c.lower))
+            Cx.append(ca.jacobian(g, x))
+            Cu.append(ca.jacobian(g, u))
+            vals.append(g)
+        if state:  # at the next stage's predicted state and references
+            g = ca.vertcat(*[constraints.ahead_rows(pr, c, self.increment, k, x_ahead,
+                                                    p_ahead, th, dtau) for c, k in state])
+            D = ca.jacobian(g, x_ahead)
+            Cx.append(ca.mtimes(D, A))
+            Cu.append(ca.mtimes(D, B))
+            vals.append(g)
+        if not vals:
+            return ca.SX(0, pr.nx), ca.SX(0, pr.nu), ca.SX(0, 1)
+        return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
+
+    def equality_row_count(self, i: int | None) -> int:
+        """The number of hard equality rows stage i's Riccati function keeps (None: the
+        stages that share riccati_backward)."""
+        mixed, state = self.stage_equalities(i)
+        return sum(c.expr.numel() for c in mixed) + sum(c.expr.numel() for c, _ in state)
+
+    def equality_factor_size(self, i: int | None) -> int:
+        """The length of the factor EF of stage i's rows (riccati_backward with factors):
+        Ruu^-1 Cu' (nu x m), the LDL' factor of W = Cu Ruu^-1 Cu' and W^-1 (Cx - Cu Ruu^-1
+        Rux) (m x nx); 1 (unused) without rows."""
+        m, nx, nu = self.equality_row_count(i), self.problem.nx, self.problem.nu
+        return nu * m + m * (m + 1) // 2 + m * nx if m else 1
+
     def _make_riccati_functions(self, hessian: str, factors: bool, prefix: str = ""):
         if hessian not in HESSIANS:
             raise ValueError(f"hessian {hessian!r}")
@@ -630,29 +668,6 @@ class OcpFunctions:
         ahead = bool(self.state_equality_rows)
         x_ahead = ca.SX.sym("x_next", nx)
 
-        def equality_rows(i, p_ahead):
-            """(Cx, Cu, c) of the hard equalities on stage i (stage_equalities): a mixed one
-            by its own Jacobians, one on states of degree k at x_{i+k} as a function of
-            x_{i+1} (k - 1 model steps on, p_ahead the references ref_{i+1}..), by its
-            Jacobian at x_{i+1} times A and B."""
-            mixed, state = self.stage_equalities(i)
-            Cx, Cu, vals = [], [], []
-            for c in mixed:
-                g = c.expr - ca.DM(list(c.lower))
-                Cx.append(ca.jacobian(g, x))
-                Cu.append(ca.jacobian(g, u))
-                vals.append(g)
-            if state:  # at the next stage's predicted state and references
-                g = ca.vertcat(*[constraints.ahead_rows(pr, c, self.increment, k, x_ahead,
-                                                        p_ahead, th, dtau) for c, k in state])
-                D = ca.jacobian(g, x_ahead)
-                Cx.append(ca.mtimes(D, A))
-                Cu.append(ca.mtimes(D, B))
-                vals.append(g)
-            if not vals:
-                return ca.SX(0, nx), ca.SX(0, nu), ca.SX(0, 1)
-            return ca.vertcat(*Cx), ca.vertcat(*Cu), ca.vertcat(*vals)
-
         def backward(name, stages, i):
             """The stage function whose cost takes the constraint terms of `stages` and whose
             equality rows are stage i's (None: the stages that share it)."""
@@ -665,7 +680,7 @@ class OcpFunctions:
             L, d = ldl_factor(Ruu)
             blocks = max([k for _, k in self.stage_equalities(i)[1]], default=1)
             p_ahead = ca.SX.sym("ref_next", blocks * pr.nref)  # ref_{i+1}..ref_{i+blocks}
-            Cx, Cu, c = equality_rows(i, p_ahead)
+            Cx, Cu, c = self._equality_rows(i, x_ahead, p_ahead, dtau, A, B)
             if c.numel() == 0:
                 sol = ldl_apply(L, d, rhs)
                 K, k = -sol[:, :nx], -sol[:, nx]
@@ -687,6 +702,11 @@ class OcpFunctions:
             if factors:
                 outs.append(ca.densify(pack_factor(L, d)))
                 names.append("LD")
+                if self.has_hard_equalities:  # what a chord step needs of the rows' solve
+                    ef = ca.vertcat(ca.reshape(Mc, -1, 1), pack_factor(Lw, dw),
+                                    ca.reshape(nus[:, :nx], -1, 1)) if c.numel() else ca.SX(1, 1)
+                    outs.append(ca.densify(ef))
+                    names.append("EF")
             extra = [x_ahead, p_ahead] if ahead else []
             return ca.Function(name,
                                [x, u, p, dtau, th, w, lam, Anz, Bnz, Pp, pv, Sigma, r] + extra,
@@ -712,7 +732,31 @@ class OcpFunctions:
 
             k = -Ruu^-1 (B' p - r),  p <- A' p + K' (B' p - r)
 
-        (K' (B' p - r) = Rux' k, since K = -Ruu^-1 Rux with the same floored factor)."""
+        (K' (B' p - r) = Rux' k, since K = -Ruu^-1 Rux with the same floored factor).
+
+        With hard equalities it also keeps the factor EF of the stage's rows and takes their
+        values c at the new plan (x, u, p, params and, for rows on states alone, x_ahead and
+        ref_ahead, as riccati_backward): with g = B' p - r, Mc = Ruu^-1 Cu', W = Cu Mc and
+        T = W^-1 (Cx - Cu Ruu^-1 Rux) of the kept linearization,
+
+            k = -Ruu^-1 g + Mc W^-1 (Mc' g - c),  p <- A' p + K' g + T' c
+
+        (the same eliminated multipliers nu = W^-1 (c - Mc' g) as the full step; p = Rux' k
+        + Cx' nu expanded by K = -Ruu^-1 Rux - Mc T)."""
+        return self._chord_vector(f"{self.problem.name}_riccati_backward_vector", None)
+
+    @cached_property
+    def riccati_backward_vector_own(self) -> dict[int, ca.Function]:
+        """riccati_backward_vector of each stage of riccati_stages where hard equalities give
+        the stages rows (stage_equalities); none without (the first stage's constraint terms
+        are in its K and LD)."""
+        if not self.has_hard_equalities:
+            return {}
+        return {i: self._chord_vector(f"{self.problem.name}_riccati_backward_vector_{suffix}",
+                                      i)
+                for i, suffix in self.riccati_stages.items()}
+
+    def _chord_vector(self, name: str, i: int | None) -> ca.Function:
         pr = self.problem
         nx, nu = pr.nx, pr.nu
         dtau = ca.SX.sym("dtau")
@@ -726,20 +770,47 @@ class OcpFunctions:
         g = ca.mtimes(B.T, pv) - r
         k = -ldl_apply(L, d, g)
         p_new = ca.mtimes(A.T, pv) + ca.mtimes(K.T, g)
-        return ca.Function(f"{pr.name}_riccati_backward_vector", [Anz, Bnz, dtau, Kv, LD, pv, r],
-                           [ca.densify(p_new), ca.densify(k)],
-                           ["A", "B", "dtau", "K", "LD", "p_next", "r"], ["pv", "k"],
-                           {"cse": True})
+        args = [Anz, Bnz, dtau, Kv, LD, pv, r]
+        names = ["A", "B", "dtau", "K", "LD", "p_next", "r"]
+        if self.has_hard_equalities:
+            m = self.equality_row_count(i)
+            EF = ca.SX.sym("EF", self.equality_factor_size(i))
+            x_ahead = ca.SX.sym("x_next", nx)
+            blocks = max([kk for _, kk in self.stage_equalities(i)[1]], default=1)
+            p_ahead = ca.SX.sym("ref_next", blocks * pr.nref)
+            if m:
+                _, _, c = self._equality_rows(i, x_ahead, p_ahead, dtau, A, B)
+                Mc = ca.reshape(EF[:nu * m], nu, m)
+                Lw, dw = unpack_factor(EF[nu * m:nu * m + m * (m + 1) // 2], m)
+                T = ca.reshape(EF[nu * m + m * (m + 1) // 2:], m, nx)
+                k = k + ca.mtimes(Mc, ldl_apply(Lw, dw, ca.mtimes(Mc.T, g) - c))
+                p_new = p_new + ca.mtimes(T.T, c)
+            args += [EF, pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym]
+            names += ["EF", "x", "u", "p", "params"]
+            if self.state_equality_rows:
+                args += [x_ahead, p_ahead]
+                names += ["x_ahead", "ref_ahead"]
+        return ca.Function(name, args, [ca.densify(p_new), ca.densify(k)], names,
+                           ["pv", "k"], {"cse": True})
 
     @cached_property
     def residual_cost(self) -> ca.Function:
-        """(U, x0, P, dtau, params, weights) -> (F0, J): the residual and the cost in one pass
-        (what a chord Newton step needs of the new plan)."""
+        """(U, x0, P, dtau, params, weights) -> (F0, J[, X, E]): the residual and the cost in
+        one pass (what a chord Newton step needs of the new plan); with hard equalities also
+        the predicted states x_0..x_N (the rows' values) and the rows' L1 merit E over dtau
+        (the line search's slope, as residual_lin's)."""
         U, x0, P, dtau, th, w = self._horizon_symbols
         F = self.residual(U, x0, P, dtau, th, w)
         J = self.cost(U, x0, P, dtau, th, w)
+        outs, names = [F, J], ["F", "J"]
+        if self.has_hard_equalities:
+            us, ps = self.blocks(U, P)
+            xs = self.forward_states(U, x0, P, dtau, th)
+            outs += [ca.densify(ca.vertcat(*xs)),
+                     ca.densify(constraints.equality_l1(self.problem, xs, us, ps, th))]
+            names += ["X", "E"]
         return ca.Function(f"{self.problem.name}_residual_cost", [U, x0, P, dtau, th, w],
-                           [F, J], ["U", "x0", "P", "dtau", "params", "weights"], ["F", "J"],
+                           outs, ["U", "x0", "P", "dtau", "params", "weights"], names,
                            {"cse": True})
 
     @cached_property

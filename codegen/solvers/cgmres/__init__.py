@@ -92,8 +92,7 @@ class CgmresFamily(SolverFamily):
                 for h in HESSIANS for gn in (2, 3) for ls in (0, 1)]
         out += [("robust", {}), ("dissertation", {})]
         if hard_equalities(problem):  # only the Riccati sweep keeps them (options.validated)
-            out = [(preset, o) for preset, o in out
-                   if preset == "gauss-newton" and not o.get("reuse_factorization")]
+            out = [(preset, o) for preset, o in out if preset == "gauss-newton"]
         return out
 
     def calls_per_update(self, problem, options):
@@ -112,6 +111,9 @@ class CgmresFamily(SolverFamily):
             for suffix in ocp.riccati_stages.values():  # their own functions
                 calls[f"{p}_riccati_backward"] -= full
                 calls[f"{p}_riccati_backward_{suffix}"] = full
+                if gn > full and ocp.riccati_backward_vector_own:  # the chord steps' too
+                    calls[f"{p}_riccati_backward_vector"] -= gn - full
+                    calls[f"{p}_riccati_backward_vector_{suffix}"] = gn - full
         else:
             calls[f"{p}_residual"] = options.evals_per_update
         if options.stagewise:  # each pass over the horizon: N stage calls and the terminal
@@ -201,6 +203,7 @@ class CgmresFamily(SolverFamily):
             if reuse:
                 functions += [] if stagewise else [ocp.residual_cost]
                 functions.append(ocp.riccati_backward_vector)
+                functions += list(ocp.riccati_backward_vector_own.values())
             functions += list(ocp.riccati_backward_own(options.hessian, reuse).values())
             if options.init_curvature != options.hessian:  # the init's own sweep
                 init = options.init_curvature
@@ -250,6 +253,10 @@ class CgmresFamily(SolverFamily):
                            for i, suffix in ocp.riccati_stages.items()] if gn else [],
             "nnz_a": spA.nnz(), "nnz_b": spB.nnz(), "npacked": problem.nx * (problem.nx + 1) // 2,
             "nfactor": problem.nu * (problem.nu + 1) // 2,
+            # the chord steps' factors of each stage's hard equality rows (the longest)
+            "nequality_factor": max([ocp.equality_factor_size(None)]
+                                    + [ocp.equality_factor_size(i) for i in ocp.riccati_stages])
+            if gn and ocp.has_hard_equalities else 0,
             "barrier_chunk": barrier_chunk(problem, options.margin)
             if options.barrier_log_products else 1,
             "nun": n, "kdim": max(options.k_max, options.corrector_k,

@@ -125,12 +125,11 @@ class CGMRESOptions:
             raise ProblemError("solver option split_update: only for step = gauss_newton (its "
                                "feedback takes the Riccati sweep's first-stage gain)")
         equalities = [c.name for c in problem.general_constraints if c.is_hard_equality]
-        if equalities and (self.step != "gauss_newton" or self.reuse_factorization):
+        if equalities and self.step != "gauss_newton":
             raise ProblemError(
                 f"hard equality constraint {equalities[0]!r}: kept by the Riccati sweep of "
-                "step = gauss_newton with reuse_factorization off (the gauss-newton preset); "
-                "the continuation and chord steps do not take it: declare it soft with a "
-                "weight")
+                "step = gauss_newton (the gauss-newton and gauss-newton-chord presets); the "
+                "continuation step does not take it: declare it soft with a weight")
         if 0.0 < self.mu_band < 1.0:
             raise ProblemError(f"solver option mu_band = {self.mu_band}: 0 (off) or at least 1 "
                                "(the band [1/mu_band, mu_band] around gamma / w)")

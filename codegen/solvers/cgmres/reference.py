@@ -76,7 +76,12 @@ class CGMRESController:
                                                            "init_")
             self._forward = evaluator(self.ocp.riccati_forward)
             self._ahead = self.ocp.state_equality_rows  # stage functions take x_i+1, ref_i+1
-            self._backward_vector = evaluator(self.ocp.riccati_backward_vector) \
+            # the chord steps' vector sweep: (shared function, its ahead blocks) and each
+            # stage's own where hard equalities give the stages their own rows
+            self._vectors = ((evaluator(self.ocp.riccati_backward_vector),
+                              _ahead_blocks(self.ocp.riccati_backward_vector, self.nref)),
+                             {i: (evaluator(f), _ahead_blocks(f, self.nref))
+                              for i, f in self.ocp.riccati_backward_vector_own.items()}) \
                 if reuse else None
         self._fallback = evaluator(self.ocp.fallback)
         self._sample_prediction = evaluator(self.ocp.sample_prediction) \
@@ -530,7 +535,7 @@ class CGMRESController:
         Pp = np.array(terminal(X[N * nx:], P[N * nr:], self.params, self.weights,
                                dtau)).ravel()
         pv = np.zeros(nx)
-        K, k, LD = [None] * N, [None] * N, [None] * N
+        K, k, LD, EF = [None] * N, [None] * N, [None] * N, [None] * N
         for i in reversed(range(N)):
             backward, refs = own.get(i, (shared, blocks))
             ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 1 + refs) * nr]) \
@@ -543,21 +548,30 @@ class CGMRESController:
             outs = [np.array(o).ravel() for o in out]
             Pp, pv, K[i], k[i] = outs[:4]
             LD[i] = outs[4] if len(outs) > 4 else None  # the factor, for chord steps
-        self._factor = (Anz, Bnz, K, LD)
+            EF[i] = outs[5] if len(outs) > 5 else None  # and that of its equality rows
+        self._factor = (Anz, Bnz, K, LD, EF)
         return self._forward_sweep(Anz, Bnz, K, k)
 
-    def riccati_chord(self, dtau, r) -> np.ndarray:
+    def riccati_chord(self, dtau, r, X=None, U=None, P=None) -> np.ndarray:
         """dU of a chord step: the vector part of the backward sweep with the A, B, K and
-        LDL' factors of the last `riccati` and the new right-hand side r."""
-        N, nx, nu = self.N, self.nx, self.nu
-        Anz, Bnz, K, LD = self._factor
+        LDL' factors of the last `riccati` and the new right-hand side r; with hard
+        equalities also their rows' factors and their values at the new plan (its states X,
+        inputs U, references P)."""
+        N, nx, nu, nr = self.N, self.nx, self.nu, self.nref
+        Anz, Bnz, K, LD, EF = self._factor
         na, nb = Anz.size // N, Bnz.size // N
+        shared, own = self._vectors
         pv = np.zeros(nx)
         k = [None] * N
         for i in reversed(range(N)):
-            pv, k[i] = (np.array(o).ravel() for o in self._backward_vector(
+            vector, refs = own.get(i, shared)
+            rows = (EF[i], X[i * nx:(i + 1) * nx], U[i * nu:(i + 1) * nu],
+                    P[i * nr:(i + 1) * nr], self.params) if EF[i] is not None else ()
+            ahead = (X[(i + 1) * nx:(i + 2) * nx], P[(i + 1) * nr:(i + 1 + refs) * nr]) \
+                if rows and self._ahead else ()
+            pv, k[i] = (np.array(o).ravel() for o in vector(
                 Anz[i * na:(i + 1) * na], Bnz[i * nb:(i + 1) * nb], dtau, K[i], LD[i], pv,
-                r[i * nu:(i + 1) * nu]))
+                r[i * nu:(i + 1) * nu], *rows, *ahead))
         return self._forward_sweep(Anz, Bnz, K, k)
 
     def _forward_sweep(self, Anz, Bnz, K, k) -> np.ndarray:
@@ -604,9 +618,10 @@ class CGMRESController:
         for it in range(self.opts.gn_iterations):
             chord = it > 0 and self.opts.reuse_factorization
             if chord:  # the first step's linearization stays
-                F0, J = (np.array(o).ravel() for o in self._residual_cost(
+                F0, J, *rows = (np.array(o).ravel() for o in self._residual_cost(
                     self.U, x, P, dtau, self.params, self.weights))
-                E = 0.0  # no hard equalities with chord steps (options.validated)
+                X = rows[0] if rows else None  # with hard equalities: their rows' values
+                E = float(rows[1][0]) if rows else 0.0
             else:
                 F0, J, X, L, Anz, Bnz, *merit = (np.array(o).ravel() for o in
                                                  self._residual_lin(self.U, x, P, dtau,
@@ -622,7 +637,7 @@ class CGMRESController:
             else:
                 Sigma = self.barrier_curvature(U, self.gamma)
                 r = -(F0 + self.barrier_gradient(U, self.gamma))
-            dU = self.riccati_chord(dtau, r) if chord else \
+            dU = self.riccati_chord(dtau, r, X, U, P) if chord else \
                 self.riccati(U, X, L, Anz, Bnz, P, dtau, Sigma, r)
             if not np.all(np.isfinite(dU)):
                 return status | DIVERGED
