@@ -146,6 +146,27 @@ def test_falcon_lane_of_relative_degree_two_tracks_like_the_exact_nmpc(build_roo
     assert report["predicted_violation"]["max"] < 1e-5
 
 
+@pytest.mark.fast
+def test_fallback_law_keeps_the_hard_input_equalities():
+    """The fallback law's output, projected onto stage 0's hard equalities on the inputs: the
+    bow thruster's coupling Fr = 0.3 Fv holds at any state while the law stands in (the
+    law itself does not know it), and a problem with no such rows keeps its law as is."""
+    bow = load_problem(EXAMPLES / "falcon_bow_thruster.py")
+    plain = load_problem(EXAMPLES / "falcon_cgmres.py")
+    projected, law = OcpFunctions(bow).fallback, OcpFunctions(plain).fallback
+    rng = np.random.default_rng(3)
+    raw = []
+    for _ in range(20):
+        x, p = rng.uniform(-2.0, 2.0, 6), rng.uniform(-2.0, 2.0, 6)
+        pdot = rng.uniform(-1.0, 1.0, 6)
+        u = np.array(projected(x, p, pdot, bow.default_parameters())).ravel()
+        v = np.array(law(x, p, pdot, plain.default_parameters())).ravel()
+        assert abs(u[2] - 0.3 * u[1]) <= 1e-12 * max(1.0, np.max(np.abs(u)))
+        assert u[0] == v[0]  # the surge force is not in the row
+        raw.append(abs(v[2] - 0.3 * v[1]))
+    assert max(raw) > 1.0  # the law alone breaks the coupling
+
+
 @pytest.mark.parametrize("kind,preset", [("mixed", None), ("terminal", None),
                                          ("terminal", "gauss-newton-chord"),
                                          ("hold", "gauss-newton-chord")])

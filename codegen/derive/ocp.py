@@ -363,12 +363,25 @@ class OcpFunctions:
 
     @cached_property
     def fallback(self) -> ca.Function | None:
-        """u = law(x, p, pdot, params), or None if the problem declares no fallback law."""
+        """u = law(x, p, pdot, params), or None if the problem declares no fallback law. With
+        hard equalities on the inputs of stage 0 (path and first-stage ones that use inputs:
+        the rows its plan keeps at the measured state), the law's output projected onto them
+        by one Gauss-Newton step, u - Cu' (Cu Cu')^-1 c(x, u): exact for rows linear in the
+        inputs, so an input coupling holds while the law stands in for the plan."""
         pr = self.problem
         if pr.fallback is None:
             return None
+        u = pr.fallback
+        mixed, _ = self.stage_equalities(0)
+        if mixed:
+            rows = ca.vertcat(*[c.expr - ca.DM(list(c.lower)) for c in mixed])
+            c_at = ca.Function("rows", [pr.x_sym, pr.u_sym, pr.ref_sym, pr.param_sym],
+                               [rows, ca.jacobian(rows, pr.u_sym)])
+            c, Cu = c_at(pr.x_sym, u, pr.ref_sym, pr.param_sym)
+            L, d = ldl_factor(ca.mtimes(Cu, Cu.T))
+            u = u - ca.mtimes(Cu.T, ldl_apply(L, d, c))
         return ca.Function(f"{pr.name}_fallback", [pr.x_sym, pr.ref_sym, pr.ref_rate_sym,
-                                                  pr.param_sym], [ca.densify(pr.fallback)],
+                                                  pr.param_sym], [ca.densify(u)],
                            ["x", "p", "pdot", "params"], ["u"], {"cse": True})
 
     @cached_property
