@@ -521,7 +521,8 @@ class OcpFunctions:
         terms enter by their Gauss-Newton curvature (constraints.stage_curvature). Ruu is
         factored by an LDL' with pivots floored at 1e-10 of its largest diagonal entry. P
         packed (upper triangle, row by row); A, B by their nonzeros. With `factors`, also
-        the factor LD of Ruu (packed by pack_factor), for the chord steps of
+        the factor LD of Ruu (packed by pack_factor) and, with hard equalities, the factor EF
+        of the stage's rows (equality_factor_size), for the chord steps of
         riccati_backward_vector."""
         return self._riccati_functions(hessian, factors, prefix)[1]
 
