@@ -147,6 +147,42 @@ def test_falcon_lane_of_relative_degree_two_tracks_like_the_exact_nmpc(build_roo
 
 
 @pytest.mark.fast
+def test_safeguard_shortens_a_coupled_stage_as_one():
+    """A step that crosses an input's limit on a stage whose inputs a hard equality couples is
+    shortened as a whole (the bow thruster's Fr = 0.3 Fv survives, and the stage's step keeps
+    its direction), where an uncoupled vehicle clips the input alone."""
+    fam = solver_family("cgmres")
+    for name, coupled in (("falcon_bow_thruster", True), ("falcon_cgmres", False)):
+        pr = load_problem(EXAMPLES / f"{name}.py")
+        ctl = fam.controller(pr, fam.options_for(pr), OcpFunctions(pr), pr.scenario("circle"))
+        assert ctl.coupled_stages == (pr.N if coupled else 0)
+        U = np.tile([100.0, 400.0, 120.0], pr.N)
+        step = np.tile([50.0, 300.0, 90.0], pr.N)  # Fv would reach 700 N, past its 500
+        out, clipped = ctl._safeguard(U, U + step)
+        assert clipped
+        Uv, dv = out.reshape(-1, 3), (out - U).reshape(-1, 3)
+        assert np.all(Uv[:, 1] < 500.0)
+        if coupled:
+            assert np.max(np.abs(Uv[:, 2] - 0.3 * Uv[:, 1])) < 1e-12
+            assert np.allclose(dv / dv[:, [0]], [1.0, 6.0, 1.8])  # the step's direction
+        else:
+            assert np.all(Uv[:, 0] == 150.0)  # the others move their whole step
+
+
+def test_clipped_steps_keep_the_bow_thrusters_coupling_c_agrees_with_python(build_root):
+    """The bow thruster's circle under gauss-newton-chord, whose steps reach the forces'
+    bounds in its first second: C against Python, and the applied forces keep Fr = 0.3 Fv
+    on every sample, the clipped ones included."""
+    pr = load_problem(EXAMPLES / "falcon_bow_thruster.py")
+    report = verify(pr, scenario="circle", preset="gauss-newton-chord", root=build_root,
+                    duration=2.0)
+    assert report["passed"], report["failures"]
+    assert report["max_rel_step_dev"] <= 1e-8
+    assert report["status_counts"]["barrier_clipped"] > 0
+    assert report["max_constraint_violation"] < 1e-9
+
+
+@pytest.mark.fast
 def test_fallback_law_keeps_the_hard_input_equalities():
     """The fallback law's output, projected onto stage 0's hard equalities on the inputs: the
     bow thruster's coupling Fr = 0.3 Fv holds at any state while the law stands in (the

@@ -555,6 +555,13 @@ class OcpFunctions:
         return mixed, ahead
 
     @cached_property
+    def coupled_stages(self) -> int:
+        """How many stages from stage 0 on have hard equalities on their inputs (path ones:
+        all N; first-stage ones alone: 1; 0 without): the solver's safeguard scales such a
+        stage's step as one, so that a linear coupling of its inputs survives a clip."""
+        return next((i + 1 for i in reversed(range(self.N)) if self.stage_equalities(i)[0]), 0)
+
+    @cached_property
     def riccati_stages(self) -> dict[int, str]:
         """The stages whose Riccati stage function is their own, with its name suffix ("first"
         for stage 0, "last" for N-1, "last_j" for N-j): stage 0 where first-stage

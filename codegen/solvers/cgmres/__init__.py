@@ -247,6 +247,7 @@ class CgmresFamily(SolverFamily):
             "equalities": ocp.has_hard_equalities,
             "first_stage": ocp.first_stage_cost is not None,
             "state_equalities": ocp.state_equality_rows,
+            "coupled_stages": ocp.coupled_stages,
             "init_sweep": gn and options.init_curvature != options.hessian,
             "own_stages": [("0" if i == 0 else f"N - {problem.N - i}", suffix,
                             _own_stage_note(suffix))

@@ -104,6 +104,7 @@ class CGMRESController:
         self.barrier_chunk = barrier_chunk(problem, options.margin) \
             if options.barrier_log_products else 1
         self.margin = options.margin
+        self.coupled_stages = self.ocp.coupled_stages
         self.pd = options.formulation == "primal_dual"
         self.precond = options.preconditioner == "diagonal"
         self.U0 = np.tile([i.initial for i in problem.input_specs], self.N).astype(float)
@@ -213,6 +214,10 @@ class CGMRESController:
         return self._barrier_operator(U, x, P, dtau, gamma, base)
 
     def _safeguard(self, U, cand) -> tuple[np.ndarray, bool]:
+        """cand with each input kept within the fraction to the boundary of U's distance to
+        its bounds (and the margin); on the stages whose inputs hard equalities couple
+        (ocp.coupled_stages), first the stage's whole step shortened to where its first
+        input reaches that limit."""
         tau = self.opts.fraction_to_boundary
         lower = self.lo + self.margin
         alt = U - tau * (U - self.lo)
@@ -220,8 +225,24 @@ class CGMRESController:
         upper = self.hi - self.margin
         alt = U + tau * (self.hi - U)
         upper = np.where(alt < upper, alt, upper)
+        scaled = False
+        if self.coupled_stages:
+            cand = np.array(cand, dtype=float)
+            for k in range(self.coupled_stages):
+                t = 1.0
+                for i in range(k * self.nu, (k + 1) * self.nu):
+                    if cand[i] < lower[i]:
+                        s = (lower[i] - U[i]) / (cand[i] - U[i])
+                        t = s if s < t else t
+                    elif cand[i] > upper[i]:
+                        s = (upper[i] - U[i]) / (cand[i] - U[i])
+                        t = s if s < t else t
+                if t < 1.0:
+                    for i in range(k * self.nu, (k + 1) * self.nu):
+                        cand[i] = U[i] + t * (cand[i] - U[i])
+                    scaled = True
         out = np.where(cand < lower, lower, np.where(cand > upper, upper, cand))
-        return out, bool(np.any(out != cand))
+        return out, scaled or bool(np.any(out != cand))
 
     def _mu_step(self, mu, cand, U) -> np.ndarray:
         """cand, at least mu_floor * mu, and with mu_band within [1/mu_band, mu_band] times
