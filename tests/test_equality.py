@@ -186,7 +186,7 @@ def test_clipped_steps_keep_the_bow_thrusters_coupling_c_agrees_with_python(buil
 def test_fallback_law_keeps_the_hard_input_equalities():
     """The fallback law's output, projected onto stage 0's hard equalities on the inputs: the
     bow thruster's coupling Fr = 0.3 Fv holds at any state while the law stands in (the
-    law itself does not know it), and a problem with no such rows keeps its law as is."""
+    law itself does not know it), and the surge force, in no row, stays the law's."""
     bow = load_problem(EXAMPLES / "falcon_bow_thruster.py")
     plain = load_problem(EXAMPLES / "falcon_cgmres.py")
     projected, law = OcpFunctions(bow).fallback, OcpFunctions(plain).fallback
@@ -329,9 +329,9 @@ def test_chord_steps_keep_hard_equalities_c_agrees_with_python(build_root, kind,
 
 
 def test_chord_steps_hold_the_falcon_lane_like_the_exact_nmpc(build_root):
-    """examples/falcon_lane.py under gauss-newton-chord (its second Newton step a chord step
-    on the first's factors, the rows' values new): C against Python, MSE within 1.25x of
-    IPOPT's, the lane on the solver's predictions to the chord step's residue."""
+    """examples/falcon_lane.py under gauss-newton-chord (the Newton steps after the first are
+    chord steps on its factors, the rows' values new): C against Python, MSE within 1.25x of
+    IPOPT's, the lane on the solver's predictions to the chord steps' residue."""
     pr = load_problem(EXAMPLES / "falcon_lane.py")
     report = verify(pr, scenario="sine-on-lane", preset="gauss-newton-chord",
                     root=build_root, oracle="barrier", duration=15.0)
