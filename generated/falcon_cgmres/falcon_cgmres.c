@@ -345,15 +345,17 @@ static void step_limits(int j, real u, real *lo, real *hi)
 static int safeguard(const real *U, real *cand)
 {
     int i, j, k, clipped = 0;
-    FOR_UNKNOWNS(i, j, k) {
-        real lo, hi;
-        step_limits(j, U[i], &lo, &hi);
-        if (cand[i] < lo) {
-            cand[i] = lo;
-            clipped = 1;
-        } else if (cand[i] > hi) {
-            cand[i] = hi;
-            clipped = 1;
+    for (k = 0, i = k * NU; k < N; ++k) {
+        UNROLL_INPUTS for (j = 0; j < NU; ++j, ++i) {
+            real lo, hi;
+            step_limits(j, U[i], &lo, &hi);
+            if (cand[i] < lo) {
+                cand[i] = lo;
+                clipped = 1;
+            } else if (cand[i] > hi) {
+                cand[i] = hi;
+                clipped = 1;
+            }
         }
     }
     return clipped;
